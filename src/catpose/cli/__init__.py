@@ -1,0 +1,55 @@
+"""The ``catpose`` command line: one module per verb, thin wrappers over the library.
+
+Every catpose error becomes one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from catpose.errors import CatposeError
+
+__all__ = ["main", "build_parser"]
+
+_VERBS = ("demo",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every verb registered."""
+    import importlib
+
+    parser = argparse.ArgumentParser(
+        prog="catpose",
+        description=(
+            "Label-free category-level object pose and size estimation from depth, "
+            "trained through a differentiable Mitsuba 3 renderer."
+        ),
+    )
+    from catpose import __version__
+
+    parser.add_argument("--version", action="version", version=f"catpose {__version__}")
+    verbs = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    for name in _VERBS:
+        module = importlib.import_module(f"catpose.cli.{name}")
+        module.add_parser(verbs)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``catpose`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except CatposeError as exc:
+        print(f"catpose {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"catpose {args.verb}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""File formats (no logic): meshes, EXR/PNG depth, atomic writes."""

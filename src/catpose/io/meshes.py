@@ -1,0 +1,71 @@
+"""Mesh files (OBJ, PLY) through trimesh, with catpose errors and atomic writes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from catpose.errors import CorruptFileError, InputError, MissingFileError
+from catpose.geometry.mesh import TriangleMesh
+from catpose.io.atomic import atomic_path
+
+__all__ = ["load_mesh", "save_mesh", "MESH_SUFFIXES"]
+
+MESH_SUFFIXES = (".obj", ".ply")
+
+
+def _suffix(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise InputError(f"{path}: unsupported mesh format {suffix or '(none)'}; use .obj or .ply")
+    return suffix
+
+
+def load_mesh(path: str | os.PathLike, dtype: torch.dtype = torch.float32) -> TriangleMesh:
+    """Read a triangle mesh from an OBJ or PLY file.
+
+    Vertex order is kept (no merging or reordering); polygons are triangulated; a
+    file holding several objects is concatenated into one mesh.
+
+    Raises:
+        MissingFileError: the file does not exist.
+        CorruptFileError: it cannot be parsed, has no faces, or has non-finite vertices.
+    """
+    import trimesh
+
+    path = Path(path)
+    suffix = _suffix(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        loaded = trimesh.load(path, file_type=suffix[1:], force="mesh", process=False)
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds
+        raise CorruptFileError(path, f"cannot read as {suffix[1:].upper()} ({exc})") from exc
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise CorruptFileError(path, "contains no triangles")
+    vertices = np.asarray(loaded.vertices, dtype=np.float64)
+    if not np.isfinite(vertices).all():
+        raise CorruptFileError(path, "has NaN or infinite vertex coordinates")
+    faces = np.asarray(loaded.faces, dtype=np.int64)
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise CorruptFileError(path, "has face indices outside the vertex list")
+    return TriangleMesh(torch.as_tensor(vertices, dtype=dtype), torch.as_tensor(faces))
+
+
+def save_mesh(path: str | os.PathLike, mesh: TriangleMesh) -> Path:
+    """Write a mesh as OBJ or PLY (binary), atomically. Returns the path."""
+    path = Path(path)
+    suffix = _suffix(path)
+    tm = mesh.to_trimesh()
+    with atomic_path(path) as tmp:
+        if suffix == ".ply":
+            data = tm.export(file_type="ply", encoding="binary")
+        else:
+            data = tm.export(file_type="obj", include_normals=False, include_texture=False)
+        mode = "wb" if isinstance(data, bytes) else "w"
+        with open(tmp, mode) as handle:
+            handle.write(data)
+    return path

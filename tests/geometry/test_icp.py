@@ -1,0 +1,95 @@
+"""ICP on a partial view: recovers a known perturbation (the oracle is the perturbation)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from catpose.errors import InputError
+from catpose.geometry import (
+    Similarity,
+    axis_angle_to_matrix,
+    geodesic_angle,
+    icp,
+    icp_detailed,
+    sample_surface,
+)
+
+
+def _shape():
+    """A closed asymmetric box-with-bump shape (no symmetry ICP could slide along)."""
+    box = trimesh.creation.box(extents=[0.12, 0.08, 0.05])
+    bump = trimesh.creation.icosphere(2, radius=0.03)
+    bump.apply_translation([0.04, 0.04, 0.0])
+    mesh = trimesh.util.concatenate([box, bump])
+    return torch.tensor(mesh.vertices, dtype=torch.float64), torch.tensor(mesh.faces)
+
+
+@pytest.fixture(scope="module")
+def model_points():
+    v, f = _shape()
+    return sample_surface(v, f, 2000, torch.Generator().manual_seed(0))
+
+
+def _perturbation():
+    axis = torch.tensor([1.0, 2.0, -1.0], dtype=torch.float64)
+    axis = axis / axis.norm()
+    rotation = axis_angle_to_matrix(axis * math.radians(15))
+    return Similarity(
+        torch.tensor(1.1, dtype=torch.float64),
+        rotation,
+        torch.tensor([0.03, 0.0, 0.0], dtype=torch.float64),
+    )
+
+
+def test_icp_recovers_15deg_3cm_10pct_scale_from_a_partial_view(model_points):
+    truth = _perturbation()
+    # The observation: an independent sampling of the surface, perturbed, with 0.5 mm
+    # noise, and only the half nearer a camera looking along +z (a partial view).
+    v, f = _shape()
+    independent = sample_surface(v, f, 3000, torch.Generator().manual_seed(1))
+    observed = truth.apply(independent)
+    observed = observed + 0.0005 * torch.randn(
+        observed.shape, generator=torch.Generator().manual_seed(2), dtype=observed.dtype
+    )
+    partial = observed[observed[:, 2] < observed[:, 2].median()]
+    result = icp_detailed(
+        model_points, partial, estimate_scale=True, max_iterations=300, tolerance=1e-9
+    )
+    est = result.similarity
+    angle = math.degrees(float(geodesic_angle(est.rotation, truth.rotation)))
+    assert angle < 1.0
+    assert float((est.translation - truth.translation).norm()) < 0.002
+    assert abs(float(est.scale) - 1.1) < 0.01
+    assert result.converged and result.rmse < 0.004  # ~ the 2000-point sampling spacing
+
+
+def test_rigid_icp_keeps_unit_scale_and_refines_a_close_start(model_points):
+    rotation = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.radians(8)], dtype=torch.float64))
+    truth = Similarity(
+        torch.tensor(1.0, dtype=torch.float64),
+        rotation,
+        torch.tensor([0.01, -0.01, 0.02], dtype=torch.float64),
+    )
+    observed = truth.apply(model_points)
+    est = icp(
+        model_points,
+        observed,
+        direction="symmetric",
+        overlap=1.0,
+        max_iterations=100,
+        tolerance=1e-10,
+    )
+    assert float(est.scale) == 1.0
+    np.testing.assert_allclose(est.matrix().numpy(), truth.matrix().numpy(), atol=1e-4)
+
+
+def test_icp_bad_input():
+    with pytest.raises(InputError, match="at least 3"):
+        icp(torch.randn(2, 3), torch.randn(10, 3))
+    with pytest.raises(InputError, match="overlap"):
+        icp(torch.randn(10, 3), torch.randn(10, 3), overlap=0.0)
+    with pytest.raises(InputError, match="max_distance"):
+        icp(torch.randn(10, 3), torch.randn(10, 3) + 100.0, max_distance=0.01)

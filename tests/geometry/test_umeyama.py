@@ -1,0 +1,110 @@
+"""Umeyama against a closed-form numpy solution written independently here."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from catpose.errors import DegenerateInputError, InputError
+from catpose.geometry import Similarity, umeyama
+
+
+def numpy_umeyama(x, y, w):
+    """Weighted Umeyama (1991), eqs. 34-42, in numpy float64."""
+    w = w / w.sum()
+    mx, my = w @ x, w @ y
+    xc, yc = x - mx, y - my
+    sigma = (w[:, None] * yc).T @ xc
+    u, d, vt = np.linalg.svd(sigma)
+    s_fix = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        s_fix[2, 2] = -1
+    r = u @ s_fix @ vt
+    var = (w * (xc**2).sum(1)).sum()
+    c = np.trace(np.diag(d) @ s_fix) / var
+    return c, r, my - c * r @ mx
+
+
+def test_recovers_a_known_similarity_exactly():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(3, 40, 3))
+    truth = Similarity(
+        torch.tensor([0.3, 1.0, 4.0], dtype=torch.float64),
+        torch.tensor(Rotation.random(3, random_state=1).as_matrix()),
+        torch.tensor(rng.normal(size=(3, 3))),
+    )
+    dst = truth.apply(torch.tensor(src))
+    est = umeyama(torch.tensor(src), dst)
+    np.testing.assert_allclose(est.matrix().numpy(), truth.matrix().numpy(), atol=1e-10)
+    est32 = umeyama(torch.tensor(src, dtype=torch.float32), dst.float())
+    assert est32.rotation.dtype == torch.float32
+    np.testing.assert_allclose(est32.matrix().numpy(), truth.matrix().numpy(), atol=2e-5)
+
+
+def test_noisy_weighted_fit_matches_closed_form_and_noise_level():
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(200, 3))
+    r = Rotation.random(random_state=2).as_matrix()
+    y = 1.7 * x @ r.T + np.array([0.1, -0.2, 0.5]) + rng.normal(scale=0.01, size=x.shape)
+    w = rng.uniform(0.1, 1.0, 200)
+    est = umeyama(torch.tensor(x), torch.tensor(y), torch.tensor(w))
+    c, rr, t = numpy_umeyama(x, y, w)
+    np.testing.assert_allclose(est.scale.numpy(), c, atol=1e-12)
+    np.testing.assert_allclose(est.rotation.numpy(), rr, atol=1e-12)
+    np.testing.assert_allclose(est.translation.numpy(), t, atol=1e-12)
+    assert abs(c - 1.7) < 0.01
+    assert np.degrees(np.arccos((np.trace(rr @ r.T) - 1) / 2)) < 1.0
+
+
+def test_zero_weight_points_are_ignored():
+    rng = np.random.default_rng(6)
+    x = rng.normal(size=(30, 3))
+    truth_r = Rotation.random(random_state=3).as_matrix()
+    y = x @ truth_r.T
+    y[:10] += rng.normal(scale=5.0, size=(10, 3))  # outliers
+    w = np.ones(30)
+    w[:10] = 0
+    est = umeyama(torch.tensor(x), torch.tensor(y), torch.tensor(w))
+    np.testing.assert_allclose(est.rotation.numpy(), truth_r, atol=1e-10)
+
+
+def test_reflection_is_never_returned():
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(50, 3))
+    mirror = np.diag([1.0, 1.0, -1.0])
+    est = umeyama(torch.tensor(x), torch.tensor(x @ mirror.T))
+    assert abs(float(torch.linalg.det(est.rotation)) - 1.0) < 1e-12
+    c, r, _ = numpy_umeyama(x, x @ mirror.T, np.ones(50))
+    np.testing.assert_allclose(est.rotation.numpy(), r, atol=1e-10)
+    np.testing.assert_allclose(est.scale.numpy(), c, atol=1e-10)
+
+
+def test_gradcheck_in_src_dst_and_weights():
+    gen = torch.Generator().manual_seed(0)
+    src = torch.randn(8, 3, dtype=torch.float64, generator=gen, requires_grad=True)
+    rotation = torch.tensor(Rotation.random(random_state=4).as_matrix())
+    noise = 0.05 * torch.randn(8, 3, dtype=torch.float64, generator=gen)
+    dst = (src.detach() @ rotation.T * 1.3 + noise).requires_grad_()
+    w = torch.rand(8, dtype=torch.float64, generator=gen).add(0.2).requires_grad_()
+
+    def fit(s, d, ww):
+        sim = umeyama(s, d, ww)
+        return sim.scale, sim.rotation, sim.translation
+
+    assert torch.autograd.gradcheck(fit, (src, dst, w))
+
+
+def test_degenerate_inputs_raise_clear_errors():
+    with pytest.raises(DegenerateInputError, match="at least 3"):
+        umeyama(torch.randn(2, 3), torch.randn(2, 3))
+    line = torch.linspace(0, 1, 10)[:, None] * torch.tensor([[1.0, 2.0, 3.0]])
+    with pytest.raises(DegenerateInputError, match="collinear"):
+        umeyama(line, line + 1)
+    w = torch.zeros(10)
+    w[:2] = 1
+    with pytest.raises(DegenerateInputError):
+        umeyama(torch.randn(10, 3), torch.randn(10, 3), w)
+    with pytest.raises(InputError, match="same shape"):
+        umeyama(torch.randn(10, 3), torch.randn(9, 3))
+    with pytest.raises(InputError, match="non-negative"):
+        umeyama(torch.randn(10, 3), torch.randn(10, 3), -torch.ones(10))

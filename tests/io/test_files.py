@@ -1,0 +1,80 @@
+"""File formats: round trips checked with independent readers, and clear errors."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from PIL import Image
+
+from catpose.errors import CorruptFileError, InputError, MissingFileError
+from catpose.geometry import TriangleMesh, load_mesh, save_mesh
+from catpose.io.atomic import atomic_path, atomic_write_text
+from catpose.io.exr import read_depth_exr, write_depth_exr
+from catpose.io.images import read_depth_png, write_depth_png
+
+
+@pytest.fixture()
+def mesh():
+    tm = trimesh.creation.icosphere(1)
+    return TriangleMesh(torch.tensor(tm.vertices, dtype=torch.float32), torch.tensor(tm.faces))
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply"])
+def test_mesh_round_trip_keeps_vertex_order(tmp_path, mesh, suffix):
+    path = save_mesh(tmp_path / f"m{suffix}", mesh)
+    back = load_mesh(path)
+    np.testing.assert_allclose(back.vertices.numpy(), mesh.vertices.numpy(), atol=1e-6)
+    assert torch.equal(back.faces, mesh.faces)
+    independent = trimesh.load(path, process=False, force="mesh")
+    np.testing.assert_allclose(independent.vertices, mesh.vertices.numpy(), atol=1e-6)
+
+
+def test_mesh_errors_name_the_file(tmp_path):
+    with pytest.raises(MissingFileError, match="absent.obj"):
+        load_mesh(tmp_path / "absent.obj")
+    garbage = tmp_path / "garbage.ply"
+    garbage.write_bytes(np.random.default_rng(0).bytes(300))
+    with pytest.raises(CorruptFileError, match="garbage.ply"):
+        load_mesh(garbage)
+    empty = tmp_path / "empty.obj"
+    empty.write_text("# nothing\n")
+    with pytest.raises(CorruptFileError, match="empty.obj"):
+        load_mesh(empty)
+    with pytest.raises(InputError, match="unsupported"):
+        load_mesh(tmp_path / "m.stl")
+
+
+def test_depth_png_is_uint16_millimetres(tmp_path):
+    depth = np.array([[0.0, 0.5004], [1.2346, 65.535]])
+    write_depth_png(tmp_path / "d.png", depth)
+    raw = np.asarray(Image.open(tmp_path / "d.png"))
+    assert raw.dtype == np.uint16
+    np.testing.assert_array_equal(raw, [[0, 500], [1235, 65535]])
+    np.testing.assert_allclose(read_depth_png(tmp_path / "d.png"), raw / 1000.0, atol=1e-7)
+    with pytest.raises(InputError, match="65.535"):
+        write_depth_png(tmp_path / "far.png", np.array([[70.0]]))
+    with pytest.raises(InputError, match="finite"):
+        write_depth_png(tmp_path / "nan.png", np.array([[np.nan]]))
+
+
+def test_depth_exr_round_trip_and_errors(tmp_path):
+    depth = np.random.default_rng(1).uniform(0, 3, (5, 7)).astype(np.float32)
+    write_depth_exr(tmp_path / "d.exr", depth)
+    np.testing.assert_array_equal(read_depth_exr(tmp_path / "d.exr"), depth)
+    bad = tmp_path / "bad.exr"
+    bad.write_bytes(b"not an exr")
+    with pytest.raises(CorruptFileError, match="bad.exr"):
+        read_depth_exr(bad)
+    with pytest.raises(MissingFileError):
+        read_depth_exr(tmp_path / "none.exr")
+
+
+def test_atomic_write_leaves_nothing_behind_on_failure(tmp_path):
+    target = tmp_path / "out.txt"
+    atomic_write_text(target, "old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("crash while writing")
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
