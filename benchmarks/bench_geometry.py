@@ -34,8 +34,6 @@ def _best_time(fn, repeats: int) -> float:
     return best
 
 
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
