@@ -1,0 +1,162 @@
+"""The renderer interface shared by the Mitsuba renderer and the soft rasterizers."""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import torch
+
+from catpose.errors import InputError
+from catpose.geometry._checks import check_finite, check_tensor
+from catpose.geometry.camera import Intrinsics
+from catpose.geometry.mesh import check_faces
+
+__all__ = [
+    "RenderOutput",
+    "Window",
+    "DepthRenderer",
+    "window_around",
+    "canonical_transform",
+    "check_mesh_input",
+]
+
+
+class Window(NamedTuple):
+    """A rectangle of the full camera image: top-left pixel ``(x0, y0)`` and size."""
+
+    x0: int
+    y0: int
+    width: int
+    height: int
+
+    @classmethod
+    def full(cls, intrinsics: Intrinsics) -> Window:
+        return cls(0, 0, intrinsics.width, intrinsics.height)
+
+    def crop(self, image: torch.Tensor) -> torch.Tensor:
+        """The window's part of a full ``(..., H, W)`` image (zero outside the image)."""
+        h, w = image.shape[-2:]
+        out = image.new_zeros(image.shape[:-2] + (self.height, self.width))
+        xs, ys = max(self.x0, 0), max(self.y0, 0)
+        xe, ye = min(self.x0 + self.width, w), min(self.y0 + self.height, h)
+        if xe > xs and ye > ys:
+            out[..., ys - self.y0 : ye - self.y0, xs - self.x0 : xe - self.x0] = image[
+                ..., ys:ye, xs:xe
+            ]
+        return out
+
+
+class RenderOutput(NamedTuple):
+    """A rendered depth image (of a window of the camera image).
+
+    Attributes:
+        depth: ``(H, W)`` camera-space z in metres, the coverage-weighted mean over the
+            pixel of every surface hit, 0 where nothing was hit.
+        mask: ``(H, W)`` coverage in ``[0, 1]`` of the pixel by the rendered (dynamic)
+            meshes: 1 inside, fractional on silhouettes, 0 outside.
+        coverage: ``(H, W)`` coverage by anything, static geometry included.
+        weighted_depth: ``(H, W)`` ``depth * coverage``, the quantity the renderer
+            integrates (its silhouette gradient is the most direct).
+        window: Which part of the camera image was rendered.
+    """
+
+    depth: torch.Tensor
+    mask: torch.Tensor
+    coverage: torch.Tensor
+    weighted_depth: torch.Tensor
+    window: Window
+
+
+@runtime_checkable
+class DepthRenderer(Protocol):
+    """What the training and evaluation code needs from a renderer."""
+
+    intrinsics: Intrinsics
+
+    def render(
+        self,
+        vertices: torch.Tensor,
+        faces: torch.Tensor | None = None,
+        seed: int | None = None,
+        window: Window | None = None,
+    ) -> RenderOutput:
+        """Render camera-frame geometry (metres) to depth; differentiable in ``vertices``."""
+        ...
+
+
+def check_mesh_input(
+    vertices: object, faces: object, name: str = "vertices"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Validate a ``(V, 3)`` float vertex tensor and its ``(F, 3)`` faces."""
+    check_tensor(vertices, name, (3,))
+    if vertices.dim() != 2 or vertices.shape[0] == 0:
+        raise InputError(f"{name} must be a non-empty (V, 3) tensor, got {tuple(vertices.shape)}")
+    check_finite(vertices, name)
+    faces = check_faces(faces, vertices.shape[0])
+    if faces.shape[0] == 0:
+        raise InputError("faces is empty: nothing to render")
+    return vertices, faces
+
+
+def window_around(
+    points: torch.Tensor,
+    intrinsics: Intrinsics,
+    margin: float = 0.1,
+    size: tuple[int, int] | None = None,
+) -> Window:
+    """A window containing the projection of ``points`` (those in front of the camera).
+
+    Args:
+        points: ``(N, 3)`` camera-frame points.
+        intrinsics: The camera.
+        margin: Extra border as a fraction of the projected extent.
+        size: Fixed ``(width, height)``: the window is centred on the projection
+            instead (fixed sizes let the renderer reuse compiled kernels).
+
+    Returns:
+        The window (it may extend past the image border; renderers handle that).
+    """
+    with torch.no_grad():
+        front = points[points[:, 2] > 1e-6].double()
+        if front.shape[0] == 0:
+            return Window(0, 0, size[0], size[1]) if size else Window.full(intrinsics)
+        u = intrinsics.fx * front[:, 0] / front[:, 2] + intrinsics.cx
+        v = intrinsics.fy * front[:, 1] / front[:, 2] + intrinsics.cy
+        lo_u, hi_u, lo_v, hi_v = float(u.min()), float(u.max()), float(v.min()), float(v.max())
+    if size is not None:
+        cu, cv = (lo_u + hi_u) / 2, (lo_v + hi_v) / 2
+        return Window(
+            int(round(cu - size[0] / 2)), int(round(cv - size[1] / 2)), int(size[0]), int(size[1])
+        )
+    pad_u, pad_v = margin * (hi_u - lo_u) + 1, margin * (hi_v - lo_v) + 1
+    x0 = max(0, int(lo_u - pad_u))
+    y0 = max(0, int(lo_v - pad_v))
+    x1 = min(intrinsics.width, int(hi_u + pad_u) + 2)
+    y1 = min(intrinsics.height, int(hi_v + pad_v) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return Window(0, 0, 1, 1)
+    return Window(x0, y0, x1 - x0, y1 - y0)
+
+
+def canonical_transform(intrinsics: Intrinsics, window: Window, focal: float) -> torch.Tensor:
+    """The linear map taking camera-frame points to the frame of a canonical camera.
+
+    The canonical camera has square pixels of focal length ``focal`` and its
+    principal point at the centre of a ``window.width x window.height`` image.
+    The map ``p' = A p`` keeps z, and projecting ``p'`` with the canonical camera
+    gives exactly the pixel coordinates of ``p`` in the window under
+    ``intrinsics``; so one compiled renderer serves every intrinsics and window
+    of the same size.
+
+    Returns:
+        ``(3, 3)`` float64 matrix ``A``.
+    """
+    cx0 = window.width / 2 - 0.5
+    cy0 = window.height / 2 - 0.5
+    a = torch.zeros(3, 3, dtype=torch.float64)
+    a[0, 0] = intrinsics.fx / focal
+    a[0, 2] = (intrinsics.cx - window.x0 - cx0) / focal
+    a[1, 1] = intrinsics.fy / focal
+    a[1, 2] = (intrinsics.cy - window.y0 - cy0) / focal
+    a[2, 2] = 1.0
+    return a

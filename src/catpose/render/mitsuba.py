@@ -1,0 +1,257 @@
+"""Differentiable depth rendering with Mitsuba 3, bridged to torch with ``drjit.wrap``."""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from catpose import backend
+from catpose.errors import InputError
+from catpose.geometry.camera import Intrinsics
+from catpose.geometry.mesh import TriangleMesh
+from catpose.render.base import RenderOutput, Window, canonical_transform, check_mesh_input
+from catpose.render.integrator import register_depth_integrator
+
+__all__ = ["MitsubaDepthRenderer"]
+
+
+@dataclass
+class _SceneSlot:
+    """A loaded Mitsuba scene for one combination of window size and mesh sizes."""
+
+    scene: object
+    params: object
+    integrator: object
+    dynamic_keys: list[str]
+    static_keys: list[str]
+
+
+def _as_list(value, name: str) -> list:
+    if isinstance(value, torch.Tensor):
+        return [value]
+    if isinstance(value, Sequence) and value and all(isinstance(v, torch.Tensor) for v in value):
+        return list(value)
+    raise InputError(f"{name} must be a tensor or a non-empty sequence of tensors")
+
+
+class MitsubaDepthRenderer:
+    """Camera-space z-depth of triangle meshes, differentiable in their vertices.
+
+    Renders on Mitsuba's LLVM (or CUDA) backend with the projective depth integrator
+    of :mod:`catpose.render.integrator`. With ``boundary=True`` gradients include the
+    motion of silhouettes across pixels; with ``boundary=False`` they are interior
+    (per-hit) derivatives only, like Mitsuba's ``aov`` depth.
+
+    Intrinsics are honoured exactly (``fx != fy``, any principal point, OpenCV pixel
+    centres) by rendering with a canonical square-pixel camera after a z-preserving
+    linear map of the geometry (:func:`canonical_transform`); the same map renders a
+    window of the image. Kernels are compiled once per window size and mesh sizes
+    and reused (scenes are cached), so calls with the same sizes never recompile.
+
+    Args:
+        intrinsics: The camera (the image the windows are cut from).
+        spp: Samples per pixel of the primal render and the interior derivative.
+        boundary: Include silhouette (boundary) gradients.
+        silhouette_spp: Silhouette samples per pixel for the boundary term (default
+            ``spp``; Mitsuba spreads them over the silhouette, not per pixel).
+        near, far: Clip planes on camera z in metres.
+        static_geometry: Camera-frame meshes that occlude and contribute depth but
+            carry no gradient (a table plane, other objects).
+        max_cached_scenes: How many scene/size combinations stay compiled.
+    """
+
+    def __init__(
+        self,
+        intrinsics: Intrinsics,
+        spp: int = 4,
+        boundary: bool = True,
+        silhouette_spp: int | None = None,
+        near: float = 1e-3,
+        far: float = 100.0,
+        static_geometry: Sequence[TriangleMesh] = (),
+        max_cached_scenes: int = 8,
+    ):
+        if not isinstance(intrinsics, Intrinsics):
+            raise InputError("intrinsics must be a catpose.geometry.Intrinsics")
+        if int(spp) < 1:
+            raise InputError(f"spp must be at least 1, got {spp}")
+        silhouette_spp = int(spp) if silhouette_spp is None else int(silhouette_spp)
+        if silhouette_spp < 0 or (boundary and silhouette_spp == 0):
+            raise InputError("silhouette_spp must be >= 1 with boundary=True (0 disables the term)")
+        if not 0 < near < far:
+            raise InputError(f"need 0 < near < far, got near={near}, far={far}")
+        self.intrinsics = intrinsics
+        self.spp = int(spp)
+        self.boundary = bool(boundary)
+        self.silhouette_spp = silhouette_spp if boundary else 0
+        self.near, self.far = float(near), float(far)
+        self.max_cached_scenes = int(max_cached_scenes)
+        self._focal = float(intrinsics.fy)
+        # Jittered strata when the count allows it: far less noise on smooth depth.
+        self.sampler = "stratified" if math.isqrt(self.spp) ** 2 == self.spp else "independent"
+        self._scenes: OrderedDict[tuple, _SceneSlot] = OrderedDict()
+        self._calls = 0
+        self.static_geometry = list(static_geometry)
+
+    # ------------------------------------------------------------------ static geometry
+    @property
+    def static_geometry(self) -> list[TriangleMesh]:
+        return self._static
+
+    @static_geometry.setter
+    def static_geometry(self, meshes: Sequence[TriangleMesh]) -> None:
+        meshes = list(meshes)
+        for mesh in meshes:
+            if not isinstance(mesh, TriangleMesh):
+                raise InputError("static_geometry must be a sequence of catpose TriangleMesh")
+        self._static = meshes
+        self._scenes.clear()
+
+    # ------------------------------------------------------------------ scenes
+    def _build(self, window: Window, sizes: tuple[tuple[int, int], ...]) -> _SceneSlot:
+        mi = backend.mitsuba()
+        dr = backend.drjit()
+        integrator_name = register_depth_integrator()
+        fov = math.degrees(2 * math.atan(window.width / (2 * self._focal)))
+        scene_dict: dict = {
+            "type": "scene",
+            "sensor": {
+                "type": "perspective",
+                "fov": fov,
+                "fov_axis": "x",
+                "near_clip": self.near,
+                "far_clip": self.far,
+                "to_world": mi.ScalarTransform4f().look_at(
+                    origin=[0, 0, 0], target=[0, 0, 1], up=[0, -1, 0]
+                ),
+                "film": {
+                    "type": "hdrfilm",
+                    "width": window.width,
+                    "height": window.height,
+                    "rfilter": {"type": "box"},
+                    "pixel_format": "rgb",
+                    "sample_border": True,
+                },
+                "sampler": {"type": self.sampler, "sample_count": self.spp},
+            },
+            "integrator": {"type": integrator_name, "sppc": self.spp, "sppp": self.silhouette_spp},
+        }
+        dynamic_keys, static_keys, static_meshes = [], [], []
+        for i, (num_v, num_f) in enumerate(sizes):
+            name = f"dynamic{i}"
+            scene_dict[name] = mi.Mesh(
+                name, num_v, num_f, has_vertex_normals=False, has_vertex_texcoords=False
+            )
+            dynamic_keys.append(name)
+        for i, mesh in enumerate(self._static):
+            name = f"static{i}"
+            shape = mi.Mesh(
+                name,
+                mesh.num_vertices,
+                mesh.num_faces,
+                has_vertex_normals=False,
+                has_vertex_texcoords=False,
+            )
+            shape_params = mi.traverse(shape)
+            shape_params["faces"] = mi.UInt(mesh.faces.numpy().astype(np.uint32).ravel())
+            shape_params.update()
+            scene_dict[name] = shape
+            static_keys.append(name)
+            static_meshes.append(shape)
+        scene = mi.load_dict(scene_dict)
+        integrator = scene.integrator()
+        integrator.static_ids = [
+            int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in static_meshes
+        ]
+        return _SceneSlot(scene, mi.traverse(scene), integrator, dynamic_keys, static_keys)
+
+    def _slot(self, window: Window, sizes: tuple[tuple[int, int], ...]) -> _SceneSlot:
+        key = (window.width, window.height, sizes)
+        slot = self._scenes.get(key)
+        if slot is None:
+            slot = self._build(window, sizes)
+            self._scenes[key] = slot
+            while len(self._scenes) > self.max_cached_scenes:
+                self._scenes.popitem(last=False)
+        else:
+            self._scenes.move_to_end(key)
+        return slot
+
+    # ------------------------------------------------------------------ rendering
+    def render(
+        self,
+        vertices: torch.Tensor | Sequence[torch.Tensor],
+        faces: torch.Tensor | Sequence[torch.Tensor],
+        seed: int | None = None,
+        window: Window | None = None,
+    ) -> RenderOutput:
+        """Render one or several meshes (plus the static geometry) to depth.
+
+        Args:
+            vertices: ``(V, 3)`` camera-frame vertices in metres (float32/64), or a
+                sequence of them for several meshes in one image.
+            faces: ``(F, 3)`` integer faces, or a sequence matching ``vertices``.
+            seed: Monte Carlo seed (default: a fresh one per call).
+            window: Part of the image to render (default: the whole image).
+
+        Returns:
+            :class:`RenderOutput` of the window, float32, differentiable in ``vertices``.
+
+        Raises:
+            InputError: empty meshes, NaN vertices, faces out of range, wrong
+                shapes/dtypes. A mesh entirely behind the camera renders empty.
+        """
+        mi = backend.mitsuba()
+        dr = backend.drjit()
+        vertex_list = _as_list(vertices, "vertices")
+        face_list = _as_list(faces, "faces")
+        if len(vertex_list) != len(face_list):
+            raise InputError(
+                f"got {len(vertex_list)} vertex tensors but {len(face_list)} face tensors"
+            )
+        checked = [
+            check_mesh_input(v, f, f"vertices[{i}]")
+            for i, (v, f) in enumerate(zip(vertex_list, face_list, strict=True))
+        ]
+        window = window or Window.full(self.intrinsics)
+        if window.width < 1 or window.height < 1:
+            raise InputError(f"window must have a positive size, got {window}")
+        sizes = tuple((int(v.shape[0]), int(f.shape[0])) for v, f in checked)
+        slot = self._slot(window, sizes)
+        params = slot.params
+
+        transform = canonical_transform(self.intrinsics, window, self._focal)
+        for key, (_, f) in zip(slot.dynamic_keys, checked, strict=True):
+            params[f"{key}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
+        for key, mesh in zip(slot.static_keys, self._static, strict=True):
+            moved = mesh.vertices.double() @ transform.T
+            params[f"{key}.vertex_positions"] = mi.Float(moved.float().numpy().ravel())
+        flat = [
+            (v.to(torch.float32) @ transform.to(torch.float32).T).reshape(-1).contiguous()
+            for v, _ in checked
+        ]
+
+        if seed is None:
+            seed = self._calls
+        self._calls += 1
+        seed = int(seed) & 0x7FFFFFFF
+        keys = [f"{key}.vertex_positions" for key in slot.dynamic_keys]
+
+        @dr.wrap(source="torch", target="drjit")
+        def render_channels(*positions):
+            for key, value in zip(keys, positions, strict=True):
+                params[key] = value.array if hasattr(value, "array") else value
+            params.update()
+            return mi.render(slot.scene, params, seed=seed)
+
+        image = render_channels(*flat)  # (h, w, 3) torch
+        object_cov, any_cov, weighted = image[..., 0], image[..., 1], image[..., 2]
+        depth = torch.where(
+            any_cov > 0, weighted / any_cov.clamp(min=1e-6), torch.zeros_like(weighted)
+        )
+        return RenderOutput(depth, object_cov, any_cov, weighted, window)

@@ -1,0 +1,319 @@
+"""The differentiable Mitsuba depth renderer.
+
+Oracles: trimesh ray casting (box-filtered with a regular sub-pixel grid built here)
+for the forward pass; central finite differences of high-spp forward renders, and a
+hand-worked analytic derivative for an axis-aligned quad, for gradients.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from trimesh.ray.ray_triangle import RayMeshIntersector
+
+from catpose import backend
+from catpose.errors import InputError
+from catpose.geometry import Intrinsics, TriangleMesh, axis_angle_to_matrix
+from catpose.render import MitsubaDepthRenderer, Window, lift, lift_weighted
+
+CAMERA = Intrinsics(fx=110.0, fy=90.0, cx=30.3, cy=21.7, width=64, height=48)
+# An axis-aligned quad at z = 1 whose edges sit >= 0.14 px from pixel borders, so that
+# finite differences with eps = 1 mm (0.11 px) never move an edge into another pixel.
+QUAD = torch.tensor(
+    [
+        [-0.1037, -0.0829, 1.0],
+        [0.1213, -0.0829, 1.0],
+        [0.1213, 0.1071, 1.0],
+        [-0.1037, 0.1071, 1.0],
+    ],
+    dtype=torch.float64,
+)
+QUAD_FACES = torch.tensor([[0, 1, 2], [0, 2, 3]])
+WALL = TriangleMesh(
+    torch.tensor([[-5.0, -5, 1.5], [5, -5, 1.5], [5, 5, 1.5], [-5, 5, 1.5]]),
+    torch.tensor([[0, 1, 2], [0, 2, 3]]),
+)
+
+
+def _smooth_weights(intr=CAMERA):
+    v, u = torch.meshgrid(
+        torch.arange(intr.height, dtype=torch.float64),
+        torch.arange(intr.width, dtype=torch.float64),
+        indexing="ij",
+    )
+    return 1.0 + 0.03 * u + 0.5 * torch.sin(u / 7.0) + 0.02 * v * torch.cos(v / 9.0)
+
+
+def _oracle_render(mesh, intr, n=6):
+    """Box-filtered coverage and mean z from trimesh ray casting on an n x n grid."""
+    offsets = (np.arange(n) + 0.5) / n - 0.5
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width]
+    dirs = []
+    for dy in offsets:
+        for dx in offsets:
+            d = np.stack(
+                [(u + dx - intr.cx) / intr.fx, (v + dy - intr.cy) / intr.fy, np.ones(u.shape)], -1
+            )
+            dirs.append(d.reshape(-1, 3))
+    dirs = np.concatenate(dirs)
+    locations, ray_index, _ = RayMeshIntersector(mesh).intersects_location(
+        np.zeros_like(dirs), dirs, multiple_hits=False
+    )
+    z = np.zeros(len(dirs))
+    hit = np.zeros(len(dirs))
+    z[ray_index] = locations[:, 2]
+    hit[ray_index] = 1
+    z = z.reshape(n * n, intr.height, intr.width)
+    hit = hit.reshape(n * n, intr.height, intr.width)
+    coverage = hit.mean(0)
+    depth = np.where(coverage > 0, z.sum(0) / np.maximum(hit.sum(0), 1), 0.0)
+    return depth, coverage
+
+
+@pytest.fixture(scope="module")
+def box_mesh():
+    mesh = trimesh.creation.box(extents=[0.3, 0.2, 0.25])
+    mesh.apply_transform(trimesh.transformations.euler_matrix(0.4, 0.7, 0.2))
+    mesh.apply_translation([0.05, -0.03, 1.0])
+    return mesh
+
+
+def test_depth_and_coverage_match_box_filtered_ray_casting(box_mesh):
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+    out = renderer.render(
+        torch.tensor(box_mesh.vertices, dtype=torch.float32), torch.tensor(box_mesh.faces), seed=0
+    )
+    depth, coverage = _oracle_render(box_mesh, CAMERA)
+    interior = (coverage == 1.0) & (out.mask.numpy() > 0.9999)
+    assert interior.sum() > 300
+    err = np.abs(out.depth.numpy()[interior] - depth[interior])
+    assert err.mean() < 1e-4
+    assert abs(out.mask.sum().item() - coverage.sum()) < 0.005 * coverage.sum()
+    assert np.abs(out.mask.numpy() - coverage).mean() < 0.01
+    # Without static geometry the object coverage is the total coverage.
+    assert torch.equal(out.mask, out.coverage)
+    np.testing.assert_allclose(
+        out.weighted_depth.numpy(), (out.depth * out.coverage).numpy(), atol=1e-5
+    )
+
+
+def test_static_geometry_occludes_and_adds_depth_but_not_mask(box_mesh):
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, static_geometry=[WALL])
+    out = renderer.render(
+        torch.tensor(box_mesh.vertices, dtype=torch.float32), torch.tensor(box_mesh.faces), seed=0
+    )
+    background = out.mask.numpy() == 0
+    assert background.sum() > 1000
+    np.testing.assert_allclose(out.depth.numpy()[background], 1.5, atol=1e-5)
+    assert (out.coverage.numpy() == 1).all()
+    _, coverage = _oracle_render(box_mesh, CAMERA, n=4)
+    assert abs(out.mask.sum().item() - coverage.sum()) < 0.01 * coverage.sum()
+
+
+def _quad_loss(renderer, shift, seed, field="weighted_depth", weights=None):
+    out = renderer.render(QUAD + shift, QUAD_FACES, seed=seed)
+    weights = _smooth_weights() if weights is None else weights
+    return (getattr(out, field).double() * weights).sum()
+
+
+def _ad_gradient(renderer, loss, seeds=(0, 1)):
+    grads = []
+    for seed in seeds:
+        shift = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+        loss(renderer, shift, seed).backward()
+        grads.append(shift.grad)
+    return torch.stack(grads).mean(0)
+
+
+def _fd_gradient(loss, static=(), eps=0.001):
+    reference = MitsubaDepthRenderer(CAMERA, spp=1024, boundary=False, static_geometry=list(static))
+    out = []
+    for axis in range(3):
+        e = torch.zeros(3, dtype=torch.float64)
+        e[axis] = eps
+        out.append(float(loss(reference, e, 11) - loss(reference, -e, 11)) / (2 * eps))
+    return torch.tensor(out, dtype=torch.float64)
+
+
+def _analytic_quad_tx_gradient(weights):
+    """d/dtx of sum_pixels W * coverage * z for the axis-aligned quad (hand-worked).
+
+    Coverage of pixel (u, v) = overlap([u-.5, u+.5], [u0, u1]) * overlap([v-.5, v+.5], [v0, v1]);
+    moving the quad by tx moves both edges by fx * tx / z pixels.
+    """
+    z = 1.0
+    u0, u1 = CAMERA.fx * -0.1037 + CAMERA.cx, CAMERA.fx * 0.1213 + CAMERA.cx
+    v0, v1 = CAMERA.fy * -0.0829 + CAMERA.cy, CAMERA.fy * 0.1071 + CAMERA.cy
+    rows = np.arange(CAMERA.height)
+    overlap_v = np.clip(np.minimum(rows + 0.5, v1) - np.maximum(rows - 0.5, v0), 0, None)
+    w = weights.numpy()
+    left, right = int(round(u0)), int(round(u1))
+    return CAMERA.fx / z * z * float((overlap_v * (w[:, right] - w[:, left])).sum())
+
+
+@pytest.mark.parametrize("with_wall", [False, True])
+def test_sideways_silhouette_gradient_matches_finite_differences(with_wall):
+    static = [WALL] if with_wall else []
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64, static_geometry=static)
+    ad = _ad_gradient(renderer, _quad_loss)
+    fd = _fd_gradient(_quad_loss, static)
+    for axis in range(3):
+        assert abs(float(ad[axis] - fd[axis])) < 0.05 * abs(float(fd[axis])), (axis, ad, fd)
+    if not with_wall:
+        analytic = _analytic_quad_tx_gradient(_smooth_weights())
+        assert abs(float(ad[0]) - analytic) < 0.03 * abs(analytic)
+        assert abs(float(fd[0]) - analytic) < 0.02 * abs(analytic)
+
+
+def test_interior_only_gradients_miss_the_silhouette_term():
+    interior = MitsubaDepthRenderer(CAMERA, spp=16, boundary=False)
+    ad = _ad_gradient(interior, _quad_loss, seeds=(0,))
+    fd = _fd_gradient(_quad_loss)
+    # A fronto-parallel quad moved sideways changes no hit's depth: only its
+    # silhouette moves, so the interior estimator returns exactly zero ...
+    assert float(ad[0]) == 0.0 and float(ad[1]) == 0.0
+    assert abs(float(fd[0])) > 100 and abs(float(fd[1])) > 100
+    # ... and along z it has the interior part only: z * d(area)/dz is missing.
+    analytic_interior = float(_smooth_weights().numpy()[_coverage_mask()].sum())
+    assert abs(float(ad[2]) - analytic_interior) < 0.02 * analytic_interior
+    assert abs(float(ad[2]) - float(fd[2])) > 0.5 * abs(float(fd[2]))
+
+
+def _coverage_mask():
+    out = MitsubaDepthRenderer(CAMERA, spp=64, boundary=False).render(QUAD, QUAD_FACES, seed=0)
+    return out.mask.numpy() > 0.5
+
+
+def test_sphere_silhouette_gradient_matches_finite_differences():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.12)
+    base = torch.tensor(sphere.vertices, dtype=torch.float64) + torch.tensor(
+        [0.02, 0.01, 0.9], dtype=torch.float64
+    )
+    faces = torch.tensor(sphere.faces)
+
+    def loss(renderer, shift, seed):
+        out = renderer.render(base + shift, faces, seed=seed)
+        return (out.mask.double() * _smooth_weights()).sum()
+
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64)
+    ad = _ad_gradient(renderer, loss)
+    fd = _fd_gradient(loss)
+    for axis in range(3):
+        assert abs(float(ad[axis] - fd[axis])) < 0.05 * abs(float(fd[axis])), (axis, ad, fd)
+
+
+def test_gradients_reach_similarity_parameters_and_vertex_offsets():
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    template = torch.tensor(sphere.vertices, dtype=torch.float64)
+    faces = torch.tensor(sphere.faces)
+    scale = torch.tensor(0.25, dtype=torch.float64, requires_grad=True)
+    axis_angle = torch.tensor([0.1, 0.2, -0.1], dtype=torch.float64, requires_grad=True)
+    translation = torch.tensor([0.01, 0.0, 0.9], dtype=torch.float64, requires_grad=True)
+    offsets = torch.zeros_like(template, requires_grad=True)
+    renderer = MitsubaDepthRenderer(CAMERA, spp=4)
+    vertices = scale * (template + offsets) @ axis_angle_to_matrix(axis_angle).T + translation
+    out = renderer.render(vertices, faces, seed=0)
+    (out.weighted_depth.double() * _smooth_weights()).sum().backward()
+    for leaf in (scale, axis_angle, translation, offsets):
+        assert (
+            leaf.grad is not None and torch.isfinite(leaf.grad).all() and leaf.grad.abs().sum() > 0
+        )
+    assert offsets.grad.abs().sum(-1).gt(0).sum() > 50  # many vertices receive gradient
+
+
+def test_several_meshes_changing_sizes_and_no_recompilation(box_mesh):
+    dr = backend.drjit()
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16)
+    box_v = torch.tensor(box_mesh.vertices, dtype=torch.float32)
+    box_f = torch.tensor(box_mesh.faces)
+    sphere = trimesh.creation.icosphere(2, radius=0.08)
+    sphere.apply_translation([-0.15, 0.1, 0.8])
+    sph_v, sph_f = torch.tensor(sphere.vertices, dtype=torch.float32), torch.tensor(sphere.faces)
+    both = renderer.render([box_v, sph_v], [box_f, sph_f], seed=0)
+    combined = trimesh.util.concatenate([box_mesh, sphere])
+    depth, coverage = _oracle_render(combined, CAMERA, n=4)
+    interior = (coverage == 1.0) & (both.mask.numpy() > 0.9999)
+    assert np.abs(both.depth.numpy()[interior] - depth[interior]).mean() < 5e-4
+    # A different vertex count in the same renderer: still right.
+    small = trimesh.creation.icosphere(1, radius=0.1)
+    small.apply_translation([0.0, 0.0, 0.7])
+    out = renderer.render(
+        torch.tensor(small.vertices, dtype=torch.float32), torch.tensor(small.faces), seed=1
+    )
+    _, cov_small = _oracle_render(small, CAMERA, n=4)
+    assert abs(out.mask.sum().item() - cov_small.sum()) < 0.01 * cov_small.sum()
+    # Same sizes again, other positions: every kernel comes from the cache.
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        moved = box_v + torch.tensor([0.01, 0.0, 0.0])
+        out = renderer.render([moved, sph_v], [box_f, sph_f], seed=2)
+        out.depth.sum().item()
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert history and all(
+        entry["cache_hit"] for entry in history if entry["type"] == dr.KernelType.JIT
+    )
+
+
+def test_window_render_equals_the_crop_of_the_full_render(box_mesh):
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+    v, f = torch.tensor(box_mesh.vertices, dtype=torch.float32), torch.tensor(box_mesh.faces)
+    full = renderer.render(v, f, seed=0)
+    window = Window(20, 10, 24, 20)
+    part = renderer.render(v, f, seed=0, window=window)
+    assert part.depth.shape == (20, 24)
+    crop = window.crop(full.depth)
+    both = (window.crop(full.mask) > 0.9999) & (part.mask > 0.9999)
+    assert both.sum() > 200
+    assert (part.depth[both] - crop[both]).abs().mean() < 1e-4
+    assert abs(part.mask.sum().item() - window.crop(full.mask).sum().item()) < 1.0
+    # Lifting the window gives the same points as lifting the full image there.
+    pts_part = lift(part.depth, part.mask, CAMERA, min_coverage=0.9999, window=window)
+    lifted_full = lift_weighted(full.depth, full.mask, CAMERA, min_coverage=0.9999)
+    inside = (
+        (lifted_full.pixels[:, 0] >= 20) & (lifted_full.pixels[:, 0] < 44)
+        & (lifted_full.pixels[:, 1] >= 10) & (lifted_full.pixels[:, 1] < 30)
+    )  # fmt: skip
+    assert abs(len(pts_part) - int(inside.sum())) <= 3
+    assert float((pts_part.mean(0) - lifted_full.points[inside].mean(0)).norm()) < 1e-3
+
+
+def test_lift_recovers_the_plane_and_keeps_gradients_finite():
+    shift = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    out = MitsubaDepthRenderer(CAMERA, spp=16).render(QUAD + shift, QUAD_FACES, seed=0)
+    lifted = lift_weighted(out.depth, out.mask, CAMERA, min_coverage=0.5)
+    np.testing.assert_allclose(lifted.points[:, 2].detach().numpy(), 1.0, atol=1e-5)
+    x, y = lifted.points[:, 0].detach().numpy(), lifted.points[:, 1].detach().numpy()
+    margin = 1.0 / CAMERA.fx
+    assert x.min() > -0.1037 - margin and x.max() < 0.1213 + margin
+    assert y.min() > -0.0829 - 1.0 / CAMERA.fy and y.max() < 0.1071 + 1.0 / CAMERA.fy
+    (lifted.points.sum() + lifted.weights.sum()).backward()
+    assert torch.isfinite(shift.grad).all() and shift.grad.abs().sum() > 0
+
+
+def test_bad_input_and_meshes_behind_the_camera():
+    renderer = MitsubaDepthRenderer(CAMERA, spp=1)
+    with pytest.raises(InputError, match="NaN"):
+        renderer.render(torch.full((3, 3), float("nan")), torch.tensor([[0, 1, 2]]))
+    with pytest.raises(InputError, match="out of range"):
+        renderer.render(torch.zeros(3, 3), torch.tensor([[0, 1, 7]]))
+    with pytest.raises(InputError, match="empty"):
+        renderer.render(torch.zeros(3, 3), torch.zeros((0, 3), dtype=torch.int64))
+    with pytest.raises(InputError, match="non-empty"):
+        renderer.render(torch.zeros(0, 3), torch.zeros((0, 3), dtype=torch.int64))
+    with pytest.raises(InputError, match="float32 or float64"):
+        renderer.render(torch.zeros(3, 3, dtype=torch.int64), torch.tensor([[0, 1, 2]]))
+    with pytest.raises(InputError, match="shape"):
+        renderer.render(torch.zeros(3, 2), torch.tensor([[0, 1, 2]]))
+    with pytest.raises(InputError):
+        MitsubaDepthRenderer(CAMERA, spp=0)
+    behind = (QUAD * torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)).requires_grad_()
+    out = renderer.render(behind, QUAD_FACES)
+    assert float(out.depth.detach().abs().sum()) == 0.0 and float(out.mask.detach().sum()) == 0.0
+    out.weighted_depth.sum().backward()
+    assert torch.isfinite(behind.grad).all()
+    assert math.isfinite(float(out.depth.detach().sum()))
