@@ -10,7 +10,9 @@ from catpose.render.base import (
 )
 from catpose.render.lift import LiftedPoints, lift, lift_weighted
 from catpose.render.mitsuba import MitsubaDepthRenderer
+from catpose.render.points import PointRenderer
 from catpose.render.raycast import RaycastResult, pixel_ray_directions, raycast_depth
+from catpose.render.softras import SoftRasterizer
 
 __all__ = [
     "DepthRenderer",
@@ -19,6 +21,8 @@ __all__ = [
     "window_around",
     "canonical_transform",
     "MitsubaDepthRenderer",
+    "SoftRasterizer",
+    "PointRenderer",
     "LiftedPoints",
     "lift",
     "lift_weighted",
