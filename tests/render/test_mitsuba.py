@@ -19,17 +19,15 @@ from catpose.geometry import Intrinsics, TriangleMesh, axis_angle_to_matrix
 from catpose.render import MitsubaDepthRenderer, Window, lift, lift_weighted
 
 CAMERA = Intrinsics(fx=110.0, fy=90.0, cx=30.3, cy=21.7, width=64, height=48)
-# An axis-aligned quad at z = 1 whose edges sit >= 0.14 px from pixel borders, so that
-# finite differences with eps = 1 mm (0.11 px) never move an edge into another pixel.
+# An axis-aligned quad at z = 1 whose edges project onto pixel centres (columns 19 and
+# 44, rows 14 and 31), so that finite differences with eps = 3 mm (0.33 px) never move
+# an edge into another pixel.
+X0, X1 = (19 - CAMERA.cx) / CAMERA.fx, (44 - CAMERA.cx) / CAMERA.fx
+Y0, Y1 = (14 - CAMERA.cy) / CAMERA.fy, (31 - CAMERA.cy) / CAMERA.fy
 QUAD = torch.tensor(
-    [
-        [-0.1037, -0.0829, 1.0],
-        [0.1213, -0.0829, 1.0],
-        [0.1213, 0.1071, 1.0],
-        [-0.1037, 0.1071, 1.0],
-    ],
-    dtype=torch.float64,
+    [[X0, Y0, 1.0], [X1, Y0, 1.0], [X1, Y1, 1.0], [X0, Y1, 1.0]], dtype=torch.float64
 )
+ESTIMATORS = ["edge", "projective"]
 QUAD_FACES = torch.tensor([[0, 1, 2], [0, 2, 3]])
 WALL = TriangleMesh(
     torch.tensor([[-5.0, -5, 1.5], [5, -5, 1.5], [5, 5, 1.5], [-5, 5, 1.5]]),
@@ -80,8 +78,9 @@ def box_mesh():
     return mesh
 
 
-def test_depth_and_coverage_match_box_filtered_ray_casting(box_mesh):
-    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_depth_and_coverage_match_box_filtered_ray_casting(box_mesh, estimator):
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64, estimator=estimator)
     out = renderer.render(
         torch.tensor(box_mesh.vertices, dtype=torch.float32), torch.tensor(box_mesh.faces), seed=0
     )
@@ -99,8 +98,9 @@ def test_depth_and_coverage_match_box_filtered_ray_casting(box_mesh):
     )
 
 
-def test_static_geometry_occludes_and_adds_depth_but_not_mask(box_mesh):
-    renderer = MitsubaDepthRenderer(CAMERA, spp=16, static_geometry=[WALL])
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_static_geometry_occludes_and_adds_depth_but_not_mask(box_mesh, estimator):
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, static_geometry=[WALL], estimator=estimator)
     out = renderer.render(
         torch.tensor(box_mesh.vertices, dtype=torch.float32), torch.tensor(box_mesh.faces), seed=0
     )
@@ -127,7 +127,7 @@ def _ad_gradient(renderer, loss, seeds=(0, 1)):
     return torch.stack(grads).mean(0)
 
 
-def _fd_gradient(loss, static=(), eps=0.001):
+def _fd_gradient(loss, static=(), eps=0.003):
     reference = MitsubaDepthRenderer(CAMERA, spp=1024, boundary=False, static_geometry=list(static))
     out = []
     for axis in range(3):
@@ -144,8 +144,8 @@ def _analytic_quad_tx_gradient(weights):
     moving the quad by tx moves both edges by fx * tx / z pixels.
     """
     z = 1.0
-    u0, u1 = CAMERA.fx * -0.1037 + CAMERA.cx, CAMERA.fx * 0.1213 + CAMERA.cx
-    v0, v1 = CAMERA.fy * -0.0829 + CAMERA.cy, CAMERA.fy * 0.1071 + CAMERA.cy
+    u0, u1 = CAMERA.fx * X0 + CAMERA.cx, CAMERA.fx * X1 + CAMERA.cx
+    v0, v1 = CAMERA.fy * Y0 + CAMERA.cy, CAMERA.fy * Y1 + CAMERA.cy
     rows = np.arange(CAMERA.height)
     overlap_v = np.clip(np.minimum(rows + 0.5, v1) - np.maximum(rows - 0.5, v0), 0, None)
     w = weights.numpy()
@@ -153,10 +153,13 @@ def _analytic_quad_tx_gradient(weights):
     return CAMERA.fx / z * z * float((overlap_v * (w[:, right] - w[:, left])).sum())
 
 
+@pytest.mark.parametrize("estimator", ESTIMATORS)
 @pytest.mark.parametrize("with_wall", [False, True])
-def test_sideways_silhouette_gradient_matches_finite_differences(with_wall):
+def test_sideways_silhouette_gradient_matches_finite_differences(with_wall, estimator):
     static = [WALL] if with_wall else []
-    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64, static_geometry=static)
+    renderer = MitsubaDepthRenderer(
+        CAMERA, spp=16, silhouette_spp=64, static_geometry=static, estimator=estimator
+    )
     ad = _ad_gradient(renderer, _quad_loss)
     fd = _fd_gradient(_quad_loss, static)
     for axis in range(3):
@@ -167,26 +170,34 @@ def test_sideways_silhouette_gradient_matches_finite_differences(with_wall):
         assert abs(float(fd[0]) - analytic) < 0.02 * abs(analytic)
 
 
-def test_interior_only_gradients_miss_the_silhouette_term():
-    interior = MitsubaDepthRenderer(CAMERA, spp=16, boundary=False)
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_interior_only_gradients_miss_the_silhouette_term(estimator):
+    interior = MitsubaDepthRenderer(CAMERA, spp=16, boundary=False, estimator=estimator)
     ad = _ad_gradient(interior, _quad_loss, seeds=(0,))
     fd = _fd_gradient(_quad_loss)
     # A fronto-parallel quad moved sideways changes no hit's depth: only its
     # silhouette moves, so the interior estimator returns exactly zero ...
-    assert float(ad[0]) == 0.0 and float(ad[1]) == 0.0
+    assert abs(float(ad[0])) < 1e-9 and abs(float(ad[1])) < 1e-9
     assert abs(float(fd[0])) > 100 and abs(float(fd[1])) > 100
-    # ... and along z it has the interior part only: z * d(area)/dz is missing.
-    analytic_interior = float(_smooth_weights().numpy()[_coverage_mask()].sum())
+    # ... and along z it has the interior part only, d/dz of z over the covered area:
+    # sum W * coverage, with the coverage worked out from the quad's projected edges.
+    analytic_interior = float((_smooth_weights().numpy() * _analytic_quad_coverage()).sum())
     assert abs(float(ad[2]) - analytic_interior) < 0.02 * analytic_interior
     assert abs(float(ad[2]) - float(fd[2])) > 0.5 * abs(float(fd[2]))
 
 
-def _coverage_mask():
-    out = MitsubaDepthRenderer(CAMERA, spp=64, boundary=False).render(QUAD, QUAD_FACES, seed=0)
-    return out.mask.numpy() > 0.5
+def _analytic_quad_coverage():
+    """Box-filtered coverage of the quad: overlap of the pixel square with its projection."""
+    u0, u1 = CAMERA.fx * X0 + CAMERA.cx, CAMERA.fx * X1 + CAMERA.cx
+    v0, v1 = CAMERA.fy * Y0 + CAMERA.cy, CAMERA.fy * Y1 + CAMERA.cy
+    cols, rows = np.arange(CAMERA.width), np.arange(CAMERA.height)
+    ou = np.clip(np.minimum(cols + 0.5, u1) - np.maximum(cols - 0.5, u0), 0, None)
+    ov = np.clip(np.minimum(rows + 0.5, v1) - np.maximum(rows - 0.5, v0), 0, None)
+    return ov[:, None] * ou[None, :]
 
 
-def test_sphere_silhouette_gradient_matches_finite_differences():
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_sphere_silhouette_gradient_matches_finite_differences(estimator):
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.12)
     base = torch.tensor(sphere.vertices, dtype=torch.float64) + torch.tensor(
         [0.02, 0.01, 0.9], dtype=torch.float64
@@ -197,7 +208,7 @@ def test_sphere_silhouette_gradient_matches_finite_differences():
         out = renderer.render(base + shift, faces, seed=seed)
         return (out.mask.double() * _smooth_weights()).sum()
 
-    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64)
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64, estimator=estimator)
     ad = _ad_gradient(renderer, loss)
     fd = _fd_gradient(loss)
     for axis in range(3):
@@ -223,9 +234,10 @@ def test_gradients_reach_similarity_parameters_and_vertex_offsets():
     assert offsets.grad.abs().sum(-1).gt(0).sum() > 50  # many vertices receive gradient
 
 
-def test_several_meshes_changing_sizes_and_no_recompilation(box_mesh):
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_several_meshes_changing_sizes_and_no_recompilation(box_mesh, estimator):
     dr = backend.drjit()
-    renderer = MitsubaDepthRenderer(CAMERA, spp=16)
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, estimator=estimator)
     box_v = torch.tensor(box_mesh.vertices, dtype=torch.float32)
     box_f = torch.tensor(box_mesh.faces)
     sphere = trimesh.creation.icosphere(2, radius=0.08)
@@ -254,13 +266,17 @@ def test_several_meshes_changing_sizes_and_no_recompilation(box_mesh):
         history = dr.kernel_history()
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
-    assert history and all(
-        entry["cache_hit"] for entry in history if entry["type"] == dr.KernelType.JIT
-    )
+    compiled = [
+        (e["size"], e["operation_count"])
+        for e in history
+        if e["type"] == dr.KernelType.JIT and not e["cache_hit"]
+    ]
+    assert history and not compiled, compiled
 
 
-def test_window_render_equals_the_crop_of_the_full_render(box_mesh):
-    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_window_render_equals_the_crop_of_the_full_render(box_mesh, estimator):
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64, estimator=estimator)
     v, f = torch.tensor(box_mesh.vertices, dtype=torch.float32), torch.tensor(box_mesh.faces)
     full = renderer.render(v, f, seed=0)
     window = Window(20, 10, 24, 20)
@@ -289,8 +305,8 @@ def test_lift_recovers_the_plane_and_keeps_gradients_finite():
     np.testing.assert_allclose(lifted.points[:, 2].detach().numpy(), 1.0, atol=1e-5)
     x, y = lifted.points[:, 0].detach().numpy(), lifted.points[:, 1].detach().numpy()
     margin = 1.0 / CAMERA.fx
-    assert x.min() > -0.1037 - margin and x.max() < 0.1213 + margin
-    assert y.min() > -0.0829 - 1.0 / CAMERA.fy and y.max() < 0.1071 + 1.0 / CAMERA.fy
+    assert x.min() > X0 - margin and x.max() < X1 + margin
+    assert y.min() > Y0 - 1.0 / CAMERA.fy and y.max() < Y1 + 1.0 / CAMERA.fy
     (lifted.points.sum() + lifted.weights.sum()).backward()
     assert torch.isfinite(shift.grad).all() and shift.grad.abs().sum() > 0
 

@@ -8,6 +8,7 @@ from catpose.geometry.mesh import (
     bounding_box,
     box_cage_deform,
     check_faces,
+    edge_neighbours,
     face_adjacency,
     face_areas,
     face_normals,
@@ -50,7 +51,7 @@ from catpose.geometry.umeyama import umeyama
 __all__ = [
     "Intrinsics", "backproject", "project", "pixel_grid",
     "ICPResult", "icp", "icp_detailed",
-    "TriangleMesh", "SurfaceSamples", "check_faces", "face_normals", "face_areas",
+    "TriangleMesh", "SurfaceSamples", "check_faces", "edge_neighbours", "face_normals", "face_areas",
     "vertex_normals", "sample_surface", "sample_surface_with_faces", "uniform_laplacian",
     "laplacian_loss", "face_adjacency", "normal_consistency_loss", "box_cage_deform",
     "bounding_box", "normalize_to_unit_diagonal",

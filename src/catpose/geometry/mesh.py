@@ -29,6 +29,7 @@ __all__ = [
     "uniform_laplacian",
     "laplacian_loss",
     "face_adjacency",
+    "edge_neighbours",
     "normal_consistency_loss",
     "box_cage_deform",
     "bounding_box",
@@ -319,6 +320,30 @@ def face_adjacency(faces: torch.Tensor, num_vertices: int | None = None) -> torc
     out = torch.cat(pairs, dim=0)
     out = out.sort(dim=1).values
     return torch.unique(out, dim=0)
+
+
+def edge_neighbours(faces: torch.Tensor) -> torch.Tensor:
+    """The face across each edge: ``(F, 3)``, -1 for boundary or non-manifold edges.
+
+    Edge ``k`` of a face is the one opposite its vertex ``k``.
+    """
+    f = faces.shape[0]
+    edges = torch.stack((faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]), dim=1)  # (F, 3, 2)
+    edges = edges.sort(dim=-1).values.reshape(-1, 2)
+    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
+    order = torch.argsort(key, stable=True)
+    sorted_key = key[order]
+    _, inverse, counts = torch.unique_consecutive(
+        sorted_key, return_inverse=True, return_counts=True
+    )
+    neighbour = torch.full((3 * f,), -1, dtype=torch.long)
+    pair_start = torch.cumsum(counts, 0) - counts
+    manifold = counts == 2
+    first = order[pair_start[manifold]]
+    second = order[pair_start[manifold] + 1]
+    neighbour[first] = second // 3
+    neighbour[second] = first // 3
+    return neighbour.reshape(f, 3)
 
 
 def normal_consistency_loss(

@@ -15,6 +15,7 @@ from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh
 from catpose.render.base import RenderOutput, Window, canonical_transform, check_mesh_input
+from catpose.render.edge_sampling import MitsubaRayCaster, render_edge_sampled
 from catpose.render.integrator import register_depth_integrator
 
 __all__ = ["MitsubaDepthRenderer"]
@@ -42,23 +43,33 @@ def _as_list(value, name: str) -> list:
 class MitsubaDepthRenderer:
     """Camera-space z-depth of triangle meshes, differentiable in their vertices.
 
-    Renders on Mitsuba's LLVM (or CUDA) backend with the projective depth integrator
-    of :mod:`catpose.render.integrator`. With ``boundary=True`` gradients include the
-    motion of silhouettes across pixels; with ``boundary=False`` they are interior
-    (per-hit) derivatives only, like Mitsuba's ``aov`` depth.
+    Renders on Mitsuba's LLVM (or CUDA) backend. With ``boundary=True`` gradients
+    include the motion of silhouettes across pixels; with ``boundary=False`` they are
+    interior (per-hit) derivatives only, like Mitsuba's ``aov`` depth. Two
+    estimators of the same quantities:
 
-    Intrinsics are honoured exactly (``fx != fy``, any principal point, OpenCV pixel
-    centres) by rendering with a canonical square-pixel camera after a z-preserving
-    linear map of the geometry (:func:`canonical_transform`); the same map renders a
-    window of the image. Kernels are compiled once per window size and mesh sizes
-    and reused (scenes are cached), so calls with the same sizes never recompile.
+    * ``"edge"`` (default, :mod:`catpose.render.edge_sampling`): Mitsuba casts the
+      rays; depth and its interior derivative are rebuilt in torch from the hit
+      triangles; silhouette derivatives come from edge sampling stratified along the
+      silhouette (``silhouette_density`` samples per pixel of silhouette length).
+    * ``"projective"`` (:mod:`catpose.render.integrator`): Mitsuba's own projective
+      sampling (``PSIntegrator``) with ``silhouette_spp`` silhouette samples per
+      *image* pixel, bridged with ``drjit.wrap``; intrinsics are honoured through a
+      canonical square-pixel camera and a z-preserving linear map of the geometry
+      (:func:`canonical_transform`).
+
+    Both honour intrinsics exactly (``fx != fy``, any principal point, OpenCV pixel
+    centres) and render windows of the image. Scenes are cached per window size and
+    mesh sizes, so calls with the same sizes never recompile kernels.
 
     Args:
         intrinsics: The camera (the image the windows are cut from).
         spp: Samples per pixel of the primal render and the interior derivative.
         boundary: Include silhouette (boundary) gradients.
-        silhouette_spp: Silhouette samples per pixel for the boundary term (default
-            ``spp``; Mitsuba spreads them over the silhouette, not per pixel).
+        estimator: ``"edge"`` or ``"projective"``.
+        silhouette_density: Edge samples per pixel of silhouette length (``"edge"``).
+        silhouette_spp: Silhouette samples per image pixel (``"projective"``; default
+            ``spp``).
         near, far: Clip planes on camera z in metres.
         static_geometry: Camera-frame meshes that occlude and contribute depth but
             carry no gradient (a table plane, other objects).
@@ -70,6 +81,8 @@ class MitsubaDepthRenderer:
         intrinsics: Intrinsics,
         spp: int = 4,
         boundary: bool = True,
+        estimator: str = "edge",
+        silhouette_density: float = 4.0,
         silhouette_spp: int | None = None,
         near: float = 1e-3,
         far: float = 100.0,
@@ -85,6 +98,12 @@ class MitsubaDepthRenderer:
             raise InputError("silhouette_spp must be >= 1 with boundary=True (0 disables the term)")
         if not 0 < near < far:
             raise InputError(f"need 0 < near < far, got near={near}, far={far}")
+        if estimator not in ("edge", "projective"):
+            raise InputError(f"estimator must be 'edge' or 'projective', got {estimator!r}")
+        if not silhouette_density > 0:
+            raise InputError(f"silhouette_density must be positive, got {silhouette_density}")
+        self.estimator = estimator
+        self.silhouette_density = float(silhouette_density)
         self.intrinsics = intrinsics
         self.spp = int(spp)
         self.boundary = bool(boundary)
@@ -170,6 +189,18 @@ class MitsubaDepthRenderer:
         ]
         return _SceneSlot(scene, mi.traverse(scene), integrator, dynamic_keys, static_keys)
 
+    def _caster(self, sizes: tuple[tuple[int, int], ...]) -> MitsubaRayCaster:
+        key = ("edge", sizes)
+        caster = self._scenes.get(key)
+        if caster is None:
+            caster = MitsubaRayCaster(sizes, self._static)
+            self._scenes[key] = caster
+            while len(self._scenes) > self.max_cached_scenes:
+                self._scenes.popitem(last=False)
+        else:
+            self._scenes.move_to_end(key)
+        return caster
+
     def _slot(self, window: Window, sizes: tuple[tuple[int, int], ...]) -> _SceneSlot:
         key = (window.width, window.height, sizes)
         slot = self._scenes.get(key)
@@ -222,6 +253,16 @@ class MitsubaDepthRenderer:
         if window.width < 1 or window.height < 1:
             raise InputError(f"window must have a positive size, got {window}")
         sizes = tuple((int(v.shape[0]), int(f.shape[0])) for v, f in checked)
+        if seed is None:
+            seed = self._calls
+        self._calls += 1
+        seed = int(seed) & 0x7FFFFFFF
+        if self.estimator == "edge":
+            caster = self._caster(sizes)
+            return render_edge_sampled(
+                caster, [v for v, _ in checked], [f for _, f in checked], self.intrinsics, window,
+                self.spp, self.boundary, self.silhouette_density, self.near, self.far, seed,
+            )  # fmt: skip
         slot = self._slot(window, sizes)
         params = slot.params
 
@@ -236,10 +277,6 @@ class MitsubaDepthRenderer:
             for v, _ in checked
         ]
 
-        if seed is None:
-            seed = self._calls
-        self._calls += 1
-        seed = int(seed) & 0x7FFFFFFF
         keys = [f"{key}.vertex_positions" for key in slot.dynamic_keys]
 
         @dr.wrap(source="torch", target="drjit")

@@ -23,7 +23,7 @@ import torch
 
 from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
-from catpose.geometry.mesh import TriangleMesh
+from catpose.geometry.mesh import TriangleMesh, edge_neighbours
 from catpose.render.base import RenderOutput, Window, check_mesh_input
 from catpose.render.soft_common import (
     DEFAULT_MAX_PAIRS,
@@ -35,31 +35,6 @@ from catpose.render.soft_common import (
 __all__ = ["SoftRasterizer"]
 
 _NEGLIGIBLE_LOGIT = math.log(1e4)  # sigmoid(-9.2) = 1e-4: beyond this a pair is dropped
-
-
-def edge_neighbours(faces: torch.Tensor) -> torch.Tensor:
-    """The face across each edge: ``(F, 3)``, -1 for boundary or non-manifold edges.
-
-    Edge ``k`` of a face is the one opposite its vertex ``k``.
-    """
-    f = faces.shape[0]
-    edges = torch.stack((faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]), dim=1)  # (F, 3, 2)
-    edges = edges.sort(dim=-1).values.reshape(-1, 2)
-    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
-    order = torch.argsort(key, stable=True)
-    sorted_key = key[order]
-    _, inverse, counts = torch.unique_consecutive(
-        sorted_key, return_inverse=True, return_counts=True
-    )
-    neighbour = torch.full((3 * f,), -1, dtype=torch.long)
-    pair_start = torch.cumsum(counts, 0) - counts
-    manifold = counts == 2
-    first = order[pair_start[manifold]]
-    second = order[pair_start[manifold] + 1]
-    neighbour[first] = second // 3
-    neighbour[second] = first // 3
-    del inverse
-    return neighbour.reshape(f, 3)
 
 
 def _segment_distance_sq(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

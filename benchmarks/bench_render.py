@@ -1,0 +1,194 @@
+"""Renderer speed at 640x480 as ratios to the ray-casting floor, and pose-gradient quality.
+
+The floor, measured in the same run: Mitsuba's BVH rebuild for the changed mesh
+plus one primary-ray cast of the whole frame (``ray_intersect_preliminary``,
+synchronised). Every renderer time is printed as a multiple of it.
+
+Gradient quality: the pose gradient (tx, ty and three rotations, from the vertex
+gradient of a weighted depth sum) of a renderer at 1 spp, across seeds, against a
+high-spp reference; the error is the RMS over seeds of |g - g_ref| / |g_ref|.
+
+    .venv/bin/python benchmarks/bench_render.py [--repeats 5] [--seeds 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+import trimesh
+
+from catpose import backend
+from catpose.cli.demo import mug_like_mesh
+from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix
+from catpose.render import MitsubaDepthRenderer, SoftRasterizer
+
+CAMERA = Intrinsics.nocs_real()
+
+
+def _posed(vertices: torch.Tensor, scale: float) -> torch.Tensor:
+    rotation = axis_angle_to_matrix(torch.tensor([math.pi + 0.6, 0.5, 0.0]))
+    pose = Similarity(torch.tensor(scale), rotation, torch.tensor([0.01, 0.02, 0.55]))
+    return pose.apply(vertices.float())
+
+
+def _meshes():
+    mug = mug_like_mesh()
+    sphere = trimesh.creation.icosphere(subdivisions=5)
+    return {
+        f"mug ({mug.num_faces} faces)": (_posed(mug.vertices, 0.25), mug.faces),
+        f"sphere ({len(sphere.faces)} faces)": (
+            _posed(torch.tensor(sphere.vertices) * 0.5, 0.25),
+            torch.tensor(sphere.faces),
+        ),
+    }
+
+
+def _best(fn, repeats: int) -> float:
+    fn()  # warm-up: compiles kernels
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def _floor(vertices: torch.Tensor, faces: torch.Tensor, repeats: int) -> float:
+    mi, dr = backend.mitsuba(), backend.drjit()
+    mesh = mi.Mesh(
+        "m", vertices.shape[0], faces.shape[0], has_vertex_normals=False, has_vertex_texcoords=False
+    )
+    params = mi.traverse(mesh)
+    params["faces"] = mi.UInt(faces.numpy().astype(np.uint32).ravel())
+    params["vertex_positions"] = mi.Float(vertices.numpy().ravel())
+    params.update()
+    scene = mi.load_dict({"type": "scene", "m": mesh})
+    scene_params = mi.traverse(scene)
+    v, u = np.mgrid[0 : CAMERA.height, 0 : CAMERA.width]
+    d = np.stack(
+        [(u - CAMERA.cx) / CAMERA.fx, (v - CAMERA.cy) / CAMERA.fy, np.ones(u.shape)], -1
+    ).reshape(-1, 3)
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(d[:, 0], d[:, 1], d[:, 2]))
+    flat = vertices.numpy().ravel()
+    step = [0]
+
+    def run():
+        step[0] += 1
+        scene_params["m.vertex_positions"] = mi.Float(flat + 1e-6 * (step[0] % 2))
+        scene_params.update()  # BVH rebuild
+        hit = scene.ray_intersect_preliminary(ray, coherent=True)
+        dr.eval(hit.t)
+        dr.sync_thread()
+
+    return _best(run, repeats)
+
+
+def _renderer_times(renderer, vertices, faces, repeats: int) -> tuple[float, float]:
+    def forward():
+        with torch.no_grad():
+            out = renderer.render(vertices, faces)
+            out.depth.sum().item()
+
+    def forward_backward():
+        leaf = vertices.clone().requires_grad_()
+        out = renderer.render(leaf, faces)
+        out.weighted_depth.sum().backward()
+        leaf.grad.sum().item()
+
+    return _best(forward, repeats), _best(forward_backward, repeats)
+
+
+def _pose_gradient(renderer, vertices, faces, weights, seed) -> np.ndarray:
+    leaf = vertices.clone().double().requires_grad_()
+    out = renderer.render(leaf, faces, seed=seed)
+    (out.weighted_depth.double() * weights).sum().backward()
+    g = leaf.grad
+    centre = vertices.double().mean(0)
+    arm = vertices.double() - centre
+    rotations = [
+        float((g * torch.linalg.cross(axis.expand_as(arm), arm, dim=-1)).sum())
+        for axis in torch.eye(3, dtype=torch.float64)
+    ]
+    return np.array([float(g[:, 0].sum()), float(g[:, 1].sum()), *rotations])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=8)
+    args = parser.parse_args()
+    info = backend.init()
+    print(
+        f"backend {info.variant}, {info.threads} threads; {CAMERA.width}x{CAMERA.height}; best of {args.repeats}"
+    )
+    meshes = _meshes()
+    renderers = {
+        "ours edge 1spp": lambda: MitsubaDepthRenderer(CAMERA, spp=1),
+        "ours edge interior 1spp": lambda: MitsubaDepthRenderer(CAMERA, spp=1, boundary=False),
+        "ours edge 4spp": lambda: MitsubaDepthRenderer(CAMERA, spp=4),
+        "stock projective 1spp": lambda: MitsubaDepthRenderer(
+            CAMERA, spp=1, estimator="projective"
+        ),
+        "projective interior 1spp": lambda: MitsubaDepthRenderer(
+            CAMERA, spp=1, boundary=False, estimator="projective"
+        ),
+        "softras sigma=0.5": lambda: SoftRasterizer(CAMERA, sigma=0.5),
+    }
+    print(
+        f"{'mesh':22s} {'renderer':26s} {'fwd ms':>8s} {'fwd+bwd ms':>11s} {'fwd/floor':>10s} {'f+b/floor':>10s}"
+    )
+    for mesh_name, (vertices, faces) in meshes.items():
+        floor = _floor(vertices, faces, args.repeats)
+        print(f"{mesh_name:22s} {'floor (BVH + 1 ray/px)':26s} {1e3 * floor:8.1f}")
+        for name, make in renderers.items():
+            fwd, fb = _renderer_times(make(), vertices, faces, args.repeats)
+            print(
+                f"{mesh_name:22s} {name:26s} {1e3 * fwd:8.1f} {1e3 * fb:11.1f} {fwd / floor:10.1f} {fb / floor:10.1f}"
+            )
+
+    vertices, faces = next(iter(meshes.values()))
+    gen = torch.Generator().manual_seed(0)
+    weights = torch.rand(CAMERA.height, CAMERA.width, generator=gen, dtype=torch.float64)
+    weights = torch.nn.functional.avg_pool2d(weights[None, None], 9, 1, 4)[0, 0]  # smooth
+    stock_reference = MitsubaDepthRenderer(
+        CAMERA, spp=64, silhouette_spp=64, estimator="projective"
+    )
+    reference = np.mean(
+        [_pose_gradient(stock_reference, vertices, faces, weights, s) for s in range(4)], axis=0
+    )
+    edge_reference = MitsubaDepthRenderer(CAMERA, spp=64, silhouette_density=64)
+    check = np.mean(
+        [_pose_gradient(edge_reference, vertices, faces, weights, s) for s in range(4)], axis=0
+    )
+    print(
+        f"pose-gradient reference (stock projective, 64 spp, 4 seeds): {np.array2string(reference, precision=1)}"
+    )
+    print(
+        f"edge estimator at 64 spp / density 64 differs from it by "
+        f"{np.linalg.norm(check - reference) / np.linalg.norm(reference):.4f} (relative)"
+    )
+    candidates = {
+        "ours edge 1 spp": MitsubaDepthRenderer(CAMERA, spp=1),
+        "stock projective 1 spp": MitsubaDepthRenderer(CAMERA, spp=1, estimator="projective"),
+        "ours edge 4 spp": MitsubaDepthRenderer(CAMERA, spp=4),
+        "stock projective 4 spp": MitsubaDepthRenderer(CAMERA, spp=4, estimator="projective"),
+        "interior only 1 spp": MitsubaDepthRenderer(CAMERA, spp=1, boundary=False),
+    }
+    for name, renderer in candidates.items():
+        grads = np.stack(
+            [_pose_gradient(renderer, vertices, faces, weights, 100 + s) for s in range(args.seeds)]
+        )
+        rel = np.linalg.norm(grads - reference, axis=1) / np.linalg.norm(reference)
+        spread = np.linalg.norm(grads.std(0)) / np.linalg.norm(reference)
+        print(
+            f"{name:28s} relative error RMS {np.sqrt((rel**2).mean()):.3f}, seed spread {spread:.3f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

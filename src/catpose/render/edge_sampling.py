@@ -1,0 +1,385 @@
+"""Depth rendering with Mitsuba ray casting and edge-sampled silhouette gradients.
+
+The forward pass casts ``spp`` stratified rays per pixel through Mitsuba's BVH
+(``ray_intersect_preliminary``, no integrator, no film) and rebuilds each hit's
+depth in torch from the hit triangle, ``z = d_z (n . P0) / (n . d)``: exact, and
+differentiable in the vertices (the interior derivative, computed from the
+forward pass's triangle ids instead of a second trace).
+
+The silhouette derivative is estimated by edge sampling (Li et al. 2018): the
+silhouette edges of every dynamic mesh are found in torch (boundary edges and
+edges between a front- and a back-facing triangle), points are drawn on them
+stratified along each edge (``ceil(density * length)`` samples per edge, so every
+edge's weights add up to its exact screen length),
+and each visible point contributes ``(f_fg - f_bg) * (n . ds/dtheta) * length``
+to the pixel it lies in, where ``n`` is the edge's outward screen normal,
+``f_fg`` the values of the silhouette point and ``f_bg`` those seen just outside
+it. The contribution enters the image as ``c * (m - stop_gradient(m))`` with
+``m = n . s(theta)``: zero in value, exactly that derivative under autograd.
+
+Compared with Mitsuba's stock projective estimator (``PSIntegrator``), which
+spends ``sppp`` silhouette samples per *pixel of the image*, the samples here
+scale with the silhouette's length and are stratified along it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from catpose import backend
+from catpose.geometry.camera import Intrinsics
+from catpose.geometry.mesh import TriangleMesh, edge_neighbours
+from catpose.render.base import RenderOutput, Window
+
+__all__ = ["MitsubaRayCaster", "CastResult", "render_edge_sampled"]
+
+_VISIBILITY_SLACK = 1e-3  # relative distance before a silhouette point that may hold its own faces
+_OUTSIDE_OFFSET_PX = 1e-2  # the background is looked up this far outside the silhouette
+
+
+@dataclass
+class CastResult:
+    """Ray-cast hits: ``t`` (N,) float64 (inf on a miss), ``mesh`` (N,) int64 (index into
+    dynamic then static meshes, -1 on a miss), ``face`` (N,) int64."""
+
+    t: torch.Tensor
+    mesh: torch.Tensor
+    face: torch.Tensor
+
+
+def _aligned(values: torch.Tensor) -> torch.Tensor:
+    """A fresh contiguous copy (torch allocates 64-byte aligned buffers).
+
+    Dr.Jit maps CPU buffers without copying and bakes their alignment into the kernel
+    IR: unaligned numpy views would give a new kernel (a recompilation) per call.
+    """
+    out = torch.empty(values.shape, dtype=values.dtype)
+    out.copy_(values)
+    return out
+
+
+class MitsubaRayCaster:
+    """A Mitsuba scene used only as a BVH: dynamic meshes (updated each call) and static ones.
+
+    Args:
+        sizes: ``(vertex_count, face_count)`` of each dynamic mesh.
+        static_geometry: Meshes that never move (their BVH part is still rebuilt with
+            the rest on every update; Mitsuba rebuilds one BVH per scene).
+    """
+
+    def __init__(
+        self, sizes: Sequence[tuple[int, int]], static_geometry: Sequence[TriangleMesh] = ()
+    ):
+        mi = backend.mitsuba()
+        dr = backend.drjit()
+        self._mi, self._dr = mi, dr
+        scene_dict: dict = {"type": "scene"}
+        shapes = []
+        for i, (num_v, num_f) in enumerate(sizes):
+            shape = mi.Mesh(
+                f"dynamic{i}", num_v, num_f, has_vertex_normals=False, has_vertex_texcoords=False
+            )
+            scene_dict[f"dynamic{i}"] = shape
+            shapes.append(shape)
+        for i, mesh in enumerate(static_geometry):
+            shape = mi.Mesh(
+                f"static{i}",
+                mesh.num_vertices,
+                mesh.num_faces,
+                has_vertex_normals=False,
+                has_vertex_texcoords=False,
+            )
+            params = mi.traverse(shape)
+            params["faces"] = mi.UInt(mesh.faces.numpy().astype(np.uint32).ravel())
+            params["vertex_positions"] = mi.Float(mesh.vertices.detach().float().numpy().ravel())
+            params.update()
+            scene_dict[f"static{i}"] = shape
+            shapes.append(shape)
+        self.scene = mi.load_dict(scene_dict)
+        self.params = mi.traverse(self.scene)
+        self.num_dynamic = len(sizes)
+        ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes]
+        lookup = np.full(max(ids) + 1, -1, dtype=np.int64)
+        lookup[ids] = np.arange(len(ids))
+        self._lookup = torch.from_numpy(lookup)
+
+    def update(self, vertices: Sequence[torch.Tensor], faces: Sequence[torch.Tensor]) -> None:
+        """Load new dynamic vertex positions and faces (rebuilds the BVH)."""
+        mi = self._mi
+        for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
+            self.params[f"dynamic{i}.vertex_positions"] = mi.Float(
+                _aligned(v.detach().float().reshape(-1))
+            )
+            self.params[f"dynamic{i}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
+        self.params.update()
+
+    def cast(
+        self, origins: torch.Tensor, directions: torch.Tensor, max_t: torch.Tensor
+    ) -> CastResult:
+        """First hits of rays ``o + t d`` with ``t < max_t``; all inputs ``(N, 3)`` / ``(N,)``."""
+        mi, dr = self._mi, self._dr
+        if origins.shape[0] == 0:
+            empty = torch.zeros(0, dtype=torch.long)
+            return CastResult(torch.zeros(0, dtype=torch.float64), empty, empty)
+        o = [_aligned(origins[:, i].detach().float()) for i in range(3)]
+        d = [_aligned(directions[:, i].detach().float()) for i in range(3)]
+        ray = mi.Ray3f(
+            mi.Point3f(*(mi.Float(x) for x in o)), mi.Vector3f(*(mi.Float(x) for x in d))
+        )
+        ray.maxt = mi.Float(_aligned(max_t.detach().float()))
+        hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
+        t = torch.from_numpy(np.array(hit.t, dtype=np.float64))
+        shape_id = torch.from_numpy(
+            np.array(dr.reinterpret_array(mi.UInt32, hit.shape), dtype=np.int64)
+        )
+        face = torch.from_numpy(np.array(hit.prim_index, dtype=np.int64))
+        valid = torch.isfinite(t) & (shape_id > 0) & (shape_id < self._lookup.shape[0])
+        mesh = torch.where(valid, self._lookup[shape_id.clamp(0, self._lookup.shape[0] - 1)], -1)
+        valid &= mesh >= 0
+        return CastResult(
+            torch.where(valid, t, torch.inf),
+            torch.where(valid, mesh, -1),
+            torch.where(valid, face, 0),
+        )
+
+
+def _primary_rays(
+    intrinsics: Intrinsics, window: Window, spp: int, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stratified jittered sample positions ``(H*W*spp, 2)`` (full-image pixel coords) and
+    the flat window pixel index of each."""
+    h, w = window.height, window.width
+    k = int(round(spp**0.5))
+    stratified = k * k == spp
+    jitter = torch.rand((h, w, spp, 2), generator=generator, dtype=torch.float64)
+    if stratified:
+        cells = torch.stack(
+            torch.meshgrid(torch.arange(k), torch.arange(k), indexing="ij"), -1
+        ).reshape(spp, 2)
+        jitter = (cells.to(torch.float64) + jitter) / k
+    v, u = torch.meshgrid(
+        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
+    )
+    pu = (u[..., None] + window.x0 - 0.5) + jitter[..., 0]
+    pv = (v[..., None] + window.y0 - 0.5) + jitter[..., 1]
+    pixel = (torch.arange(h * w).reshape(h, w, 1)).expand(h, w, spp)
+    return torch.stack((pu, pv), -1).reshape(-1, 2), pixel.reshape(-1)
+
+
+def _directions(intrinsics: Intrinsics, uv: torch.Tensor) -> torch.Tensor:
+    """Unnormalised ray directions with ``d_z = 1`` through full-image pixel coords."""
+    return torch.stack(
+        (
+            (uv[:, 0] - intrinsics.cx) / intrinsics.fx,
+            (uv[:, 1] - intrinsics.cy) / intrinsics.fy,
+            torch.ones_like(uv[:, 0]),
+        ),
+        dim=-1,
+    )
+
+
+def _cast_camera_rays(caster, directions, near, far):
+    """Cast rays from the near plane along ``directions`` (d_z = 1); returns hits and z."""
+    norm = directions.norm(dim=-1)
+    unit = directions / norm[:, None]
+    start = near * norm  # distance from the camera centre to the near plane along the ray
+    hit = caster.cast(unit * start[:, None], unit, (far - near) * norm)
+    z = (start + hit.t) / norm  # since d_z = 1 and |d| = norm
+    return hit, z
+
+
+def _vertex_arrays(vertices, faces, mesh_index, face_index):
+    """Corner positions ``(N, 3, 3)`` of the hit faces (``mesh_index`` into the dynamic meshes)."""
+    corners = vertices[0].new_zeros((mesh_index.shape[0], 3, 3))
+    for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
+        rows = torch.nonzero(mesh_index == i, as_tuple=True)[0]
+        if rows.numel():
+            corners = corners.index_put((rows,), v[f[face_index[rows]]])
+    return corners
+
+
+def _interior_depth(
+    corners: torch.Tensor, directions: torch.Tensor, fallback: torch.Tensor
+) -> torch.Tensor:
+    """Depth of the ray-plane intersection, differentiable in the triangle corners."""
+    p0, p1, p2 = corners.unbind(1)
+    normal = torch.linalg.cross(p1 - p0, p2 - p0, dim=-1)
+    denom = (normal * directions).sum(-1)
+    ok = denom.detach().abs() > 1e-12
+    t = (normal * p0).sum(-1) / torch.where(ok, denom, torch.ones_like(denom))
+    return torch.where(ok, t, fallback.to(t.dtype))  # d_z = 1, so t is z
+
+
+def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
+    """Stratified samples on the screen-space silhouette edges of one mesh.
+
+    Returns ``(s, normal, weight, z_fg)``: screen points ``(N, 2)`` in full-image pixel
+    coordinates (differentiable), outward unit normals ``(N, 2)``, the screen length
+    each stands for ``(N,)`` and the silhouette depth ``(N,)`` (the last three detached).
+    """
+    with torch.no_grad():
+        vd = v.detach()
+        p0, p1, p2 = vd[f[:, 0]], vd[f[:, 1]], vd[f[:, 2]]
+        front = (torch.linalg.cross(p1 - p0, p2 - p0, dim=-1) * (p0 + p1 + p2)).sum(-1) < 0
+        across = edge_neighbours(f)
+        boundary = across < 0
+        silhouette = boundary | (front[:, None] & ~front[across.clamp(min=0)])
+        face_id, edge_id = torch.nonzero(silhouette, as_tuple=True)
+        a = f[face_id, (edge_id + 1) % 3]
+        b = f[face_id, (edge_id + 2) % 3]
+        c = f[face_id, edge_id]
+        in_front = (vd[a, 2] > near) & (vd[b, 2] > near) & (vd[c, 2] > near)
+        a, b, c = a[in_front], b[in_front], c[in_front]
+    z = v[:, 2]
+    screen = torch.stack(
+        (intrinsics.fx * v[:, 0] / z + intrinsics.cx, intrinsics.fy * v[:, 1] / z + intrinsics.cy),
+        -1,
+    )
+    with torch.no_grad():
+        sa, sb, sc = screen[a].detach(), screen[b].detach(), screen[c].detach()
+        edge = sb - sa
+        length = edge.norm(dim=-1)
+        # Keep edges with a part inside the window (generous box test).
+        lo = torch.minimum(sa, sb)
+        hi = torch.maximum(sa, sb)
+        inside = (
+            (hi[:, 0] >= window.x0 - 1) & (lo[:, 0] <= window.x0 + window.width)
+            & (hi[:, 1] >= window.y0 - 1) & (lo[:, 1] <= window.y0 + window.height)
+            & (length > 1e-9)
+        )  # fmt: skip
+        a, b, c, sa, sb, sc, edge, length = (x[inside] for x in (a, b, c, sa, sb, sc, edge, length))
+        empty = a.shape[0] == 0
+    if empty:
+        zeros = screen.new_zeros((0, 2))
+        return zeros, zeros.detach(), zeros[:, 0].detach(), zeros[:, 0].detach()
+    with torch.no_grad():
+        normal = torch.stack((edge[:, 1], -edge[:, 0]), -1) / length[:, None]
+        flip = ((sc - sa) * normal).sum(-1) > 0  # point away from the face's own side
+        normal = torch.where(flip[:, None], -normal, normal)
+        # Stratified per edge: every edge gets ceil(density * length) samples whose weights
+        # add up to its exact length (no sample-count noise between edges).
+        counts = torch.ceil(density * length.double()).clamp(min=1).long()
+        which = torch.repeat_interleave(torch.arange(length.shape[0]), counts)
+        first = torch.cumsum(counts, 0) - counts
+        slot = (torch.arange(int(counts.sum())) - first[which]).double()
+        jitter = torch.rand(slot.shape[0], generator=generator, dtype=torch.float64)
+        tau = ((slot + jitter) / counts[which].double()).clamp(0, 1).to(v.dtype)
+        weight = (length.double()[which] / counts[which].double()).to(v.dtype)
+        inv_z = (1 - tau) / z.detach()[a[which]] + tau / z.detach()[b[which]]
+        z_fg = 1.0 / inv_z
+    s = (1 - tau)[:, None] * screen[a[which]] + tau[:, None] * screen[b[which]]
+    return s, normal[which], weight, z_fg
+
+
+def render_edge_sampled(
+    caster: MitsubaRayCaster,
+    vertices: Sequence[torch.Tensor],
+    faces: Sequence[torch.Tensor],
+    intrinsics: Intrinsics,
+    window: Window,
+    spp: int,
+    boundary: bool,
+    density: float,
+    near: float,
+    far: float,
+    seed: int,
+) -> RenderOutput:
+    """Render dynamic meshes (plus the caster's static geometry); see the module doc."""
+    generator = torch.Generator().manual_seed(int(seed))
+    dtype = torch.float64 if any(v.dtype == torch.float64 for v in vertices) else torch.float32
+    vertices = [v.to(dtype) for v in vertices]
+    caster.update(vertices, faces)
+    h, w = window.height, window.width
+    uv, pixel = _primary_rays(intrinsics, window, spp, generator)
+    directions = _directions(intrinsics, uv)
+    hit, z_cast = _cast_camera_rays(caster, directions, near, far)
+    is_hit = hit.mesh >= 0
+    is_dynamic = is_hit & (hit.mesh < caster.num_dynamic)
+    z = torch.where(is_hit, z_cast, torch.zeros_like(z_cast)).to(dtype)
+    if bool(is_dynamic.any()):
+        index = torch.nonzero(is_dynamic, as_tuple=True)[0]
+        corners = _vertex_arrays(vertices, faces, hit.mesh[index], hit.face[index])
+        z_dyn = _interior_depth(corners, directions[index].to(dtype), z_cast[index])
+        z = z.index_put((index,), z_dyn)
+    scale = 1.0 / spp
+    count = h * w
+    obj = torch.zeros(count, dtype=dtype).index_add(0, pixel, is_dynamic.to(dtype) * scale)
+    cover = torch.zeros(count, dtype=dtype).index_add(0, pixel, is_hit.to(dtype) * scale)
+    weighted = torch.zeros(count, dtype=dtype).index_add(0, pixel, z * scale)
+
+    needs_grad = torch.is_grad_enabled() and any(v.requires_grad for v in vertices)
+    if needs_grad:  # keep every output attached, even when nothing in view depends on it
+        anchor = sum(v.sum() for v in vertices) * 0.0
+        obj, cover, weighted = obj + anchor, cover + anchor, weighted + anchor
+    if boundary and needs_grad:
+        obj, cover, weighted = _add_silhouette_term(
+            caster,
+            vertices,
+            faces,
+            intrinsics,
+            window,
+            density,
+            near,
+            far,
+            generator,
+            obj,
+            cover,
+            weighted,
+        )
+    obj, cover, weighted = (x.reshape(h, w) for x in (obj, cover, weighted))
+    depth = torch.where(
+        cover.detach() > 0, weighted / cover.clamp(min=1e-6), torch.zeros_like(weighted)
+    )
+    return RenderOutput(depth, obj, cover, weighted, window)
+
+
+def _add_silhouette_term(
+    caster, vertices, faces, intrinsics, window, density, near, far, generator, obj, cover, weighted
+):
+    parts = [
+        _silhouette_samples(v, f, intrinsics, window, density, near, generator)
+        for v, f in zip(vertices, faces, strict=True)
+    ]
+    s = torch.cat([p[0] for p in parts])
+    if s.shape[0] == 0:
+        return obj, cover, weighted
+    normal = torch.cat([p[1] for p in parts])
+    weight = torch.cat([p[2] for p in parts])
+    z_fg = torch.cat([p[3] for p in parts])
+    with torch.no_grad():
+        sd = s.detach()
+        col = torch.floor(sd[:, 0] - window.x0 + 0.5).long()
+        row = torch.floor(sd[:, 1] - window.y0 + 0.5).long()
+        keep = (
+            (col >= 0)
+            & (col < window.width)
+            & (row >= 0)
+            & (row < window.height)
+            & (z_fg > near)
+            & (z_fg < far)
+        )
+        # Visibility of the silhouette point from the camera.
+        d_point = _directions(intrinsics, sd.double())
+        point_hit, point_z = _cast_camera_rays(caster, d_point, near, far)
+        visible = ~(point_hit.mesh >= 0) | (point_z >= z_fg.double() * (1 - _VISIBILITY_SLACK))
+        # What lies just outside the silhouette.
+        d_out = _directions(intrinsics, sd.double() + _OUTSIDE_OFFSET_PX * normal.double())
+        bg_hit, bg_z = _cast_camera_rays(caster, d_out, near, far)
+        bg_any = bg_hit.mesh >= 0
+        bg_obj = bg_any & (bg_hit.mesh < caster.num_dynamic)
+        keep &= visible
+        dtype = obj.dtype
+        delta_obj = 1.0 - bg_obj.to(dtype)
+        delta_cover = 1.0 - bg_any.to(dtype)
+        delta_z = z_fg.to(dtype) - torch.where(bg_any, bg_z, torch.zeros_like(bg_z)).to(dtype)
+        pixel = (row * window.width + col)[keep]
+    motion = (normal.to(s.dtype) * s).sum(-1)[keep]
+    moving = (motion - motion.detach()) * weight[keep].to(s.dtype)
+    obj = obj.index_add(0, pixel, delta_obj[keep] * moving.to(obj.dtype))
+    cover = cover.index_add(0, pixel, delta_cover[keep] * moving.to(obj.dtype))
+    weighted = weighted.index_add(0, pixel, delta_z[keep] * moving.to(obj.dtype))
+    return obj, cover, weighted
