@@ -152,25 +152,10 @@ def main() -> None:
             )
 
     vertices, faces = next(iter(meshes.values()))
-    gen = torch.Generator().manual_seed(0)
-    weights = torch.rand(CAMERA.height, CAMERA.width, generator=gen, dtype=torch.float64)
-    weights = torch.nn.functional.avg_pool2d(weights[None, None], 9, 1, 4)[0, 0]  # smooth
-    stock_reference = MitsubaDepthRenderer(
-        CAMERA, spp=64, silhouette_spp=64, estimator="projective"
-    )
-    reference = np.mean(
-        [_pose_gradient(stock_reference, vertices, faces, weights, s) for s in range(4)], axis=0
-    )
-    edge_reference = MitsubaDepthRenderer(CAMERA, spp=64, silhouette_density=64)
-    check = np.mean(
-        [_pose_gradient(edge_reference, vertices, faces, weights, s) for s in range(4)], axis=0
-    )
+    weights = _pose_loss_weights()
+    reference = _finite_difference_pose_gradient(vertices, faces, weights)
     print(
-        f"pose-gradient reference (stock projective, 64 spp, 4 seeds): {np.array2string(reference, precision=1)}"
-    )
-    print(
-        f"edge estimator at 64 spp / density 64 differs from it by "
-        f"{np.linalg.norm(check - reference) / np.linalg.norm(reference):.4f} (relative)"
+        f"pose-gradient reference (central differences, 256 spp): {np.array2string(reference, precision=1)}"
     )
     candidates = {
         "ours edge 1 spp": MitsubaDepthRenderer(CAMERA, spp=1),
@@ -185,9 +170,47 @@ def main() -> None:
         )
         rel = np.linalg.norm(grads - reference, axis=1) / np.linalg.norm(reference)
         spread = np.linalg.norm(grads.std(0)) / np.linalg.norm(reference)
-        print(
-            f"{name:28s} relative error RMS {np.sqrt((rel**2).mean()):.3f}, seed spread {spread:.3f}"
-        )
+        rms = np.sqrt((rel**2).mean())
+        print(f"{name:28s} relative error RMS {rms:.3f}, seed spread {spread:.3f}")
+
+
+def _pose_loss_weights() -> torch.Tensor:
+    """Per-pixel weights of the test loss: ramps (so that no pose derivative cancels
+    out and finite differences are well conditioned) plus smooth noise."""
+    gen = torch.Generator().manual_seed(0)
+    noise = torch.rand(CAMERA.height, CAMERA.width, generator=gen, dtype=torch.float64)
+    noise = torch.nn.functional.avg_pool2d(noise[None, None], 9, 1, 4)[0, 0]
+    v, u = torch.meshgrid(
+        torch.arange(CAMERA.height, dtype=torch.float64),
+        torch.arange(CAMERA.width, dtype=torch.float64),
+        indexing="ij",
+    )
+    return 0.5 + u / CAMERA.width + 0.7 * v / CAMERA.height + 0.3 * noise
+
+
+def _pose_perturbation(vertices: torch.Tensor, params: np.ndarray) -> torch.Tensor:
+    """Move vertices by tx, ty (metres) and rotations about the centroid (radians)."""
+    v = vertices.double()
+    centre = v.mean(0)
+    rotation = axis_angle_to_matrix(torch.tensor(params[2:], dtype=torch.float64))
+    shift = torch.tensor([params[0], params[1], 0.0], dtype=torch.float64)
+    return (v - centre) @ rotation.T + centre + shift
+
+
+def _finite_difference_pose_gradient(vertices, faces, weights) -> np.ndarray:
+    renderer = MitsubaDepthRenderer(CAMERA, spp=256, boundary=False)
+    steps = [2e-3, 2e-3, 4e-3, 4e-3, 4e-3]  # large enough for 256 spp, still linear
+    out = []
+    for i, eps in enumerate(steps):
+        e = np.zeros(5)
+        e[i] = eps
+        values = []
+        for sign in (1, -1):
+            with torch.no_grad():
+                image = renderer.render(_pose_perturbation(vertices, sign * e), faces, seed=7)
+            values.append(float((image.weighted_depth.double() * weights).sum()))
+        out.append((values[0] - values[1]) / (2 * eps))
+    return np.array(out)
 
 
 if __name__ == "__main__":

@@ -164,3 +164,20 @@ def test_bad_meshes_are_rejected():
         TriangleMesh(torch.zeros(3, 3), torch.tensor([[0.0, 1.0, 2.0]]))
     with pytest.raises(InputError, match="zero total area"):
         sample_surface(torch.zeros(3, 3), torch.tensor([[0, 1, 2]]), 10)
+
+
+def test_edge_neighbours_match_trimesh_face_adjacency(bumpy):
+    from catpose.geometry import edge_neighbours
+
+    faces = torch.tensor(bumpy.faces)
+    across = edge_neighbours(faces).numpy()
+    expected = {tuple(sorted(p)) for p in bumpy.face_adjacency.tolist()}
+    ours = {tuple(sorted((f, int(n)))) for f in range(len(faces)) for n in across[f] if n >= 0}
+    assert ours == expected
+    # Edge k of a face is the one opposite vertex k: the neighbour shares the other two.
+    for f in range(0, len(faces), 37):
+        for k in range(3):
+            shared = set(bumpy.faces[f]) - {bumpy.faces[f][k]}
+            assert shared <= set(bumpy.faces[across[f, k]])
+    open_quad = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    assert edge_neighbours(open_quad).tolist() == [[-1, 1, -1], [-1, -1, 0]]

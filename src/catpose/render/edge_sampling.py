@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -51,6 +52,21 @@ class CastResult:
     face: torch.Tensor
 
 
+def _carries_derivatives(tensor: torch.Tensor) -> bool:
+    """Whether reverse-mode (autograd) or forward-mode (dual tensor) derivatives are wanted."""
+    if torch.is_grad_enabled() and tensor.requires_grad:
+        return True
+    import torch.autograd.forward_ad as forward_ad
+
+    return forward_ad.unpack_dual(tensor).tangent is not None
+
+
+def _to_torch(values, dtype) -> torch.Tensor:
+    """A torch copy of an evaluated Dr.Jit array (``.numpy()`` is a fast view; the
+    generic ``np.array`` conversion is hundreds of times slower)."""
+    return torch.from_numpy(values.numpy().astype(dtype, copy=True))
+
+
 def _aligned(values: torch.Tensor) -> torch.Tensor:
     """A fresh contiguous copy (torch allocates 64-byte aligned buffers).
 
@@ -60,6 +76,24 @@ def _aligned(values: torch.Tensor) -> torch.Tensor:
     out = torch.empty(values.shape, dtype=values.dtype)
     out.copy_(values)
     return out
+
+
+class PrimaryPass(NamedTuple):
+    """Per-pixel results of the camera rays and the samples that hit dynamic meshes.
+
+    ``object_coverage``, ``coverage`` and ``weighted_depth`` are flat ``(H*W,)``
+    float32 images; the other fields describe the dynamic hits: their flat pixel,
+    mesh and face index, depth and ray direction (``d_z = 1``).
+    """
+
+    object_coverage: torch.Tensor
+    coverage: torch.Tensor
+    weighted_depth: torch.Tensor
+    pixel: torch.Tensor
+    mesh: torch.Tensor
+    face: torch.Tensor
+    depth: torch.Tensor
+    direction: torch.Tensor
 
 
 class MitsubaRayCaster:
@@ -103,6 +137,7 @@ class MitsubaRayCaster:
         self.params = mi.traverse(self.scene)
         self.num_dynamic = len(sizes)
         ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes]
+        self.dynamic_ids = ids[: len(sizes)]
         lookup = np.full(max(ids) + 1, -1, dtype=np.int64)
         lookup[ids] = np.arange(len(ids))
         self._lookup = torch.from_numpy(lookup)
@@ -116,6 +151,90 @@ class MitsubaRayCaster:
             )
             self.params[f"dynamic{i}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
         self.params.update()
+
+    def primary(
+        self, intrinsics: Intrinsics, window: Window, spp: int, near: float, far: float, seed: int
+    ) -> PrimaryPass:
+        """Cast ``spp`` jittered rays per window pixel, entirely inside one Dr.Jit kernel.
+
+        Sub-pixel positions are stratified on a ``k x k`` grid when ``spp = k^2``
+        (uniform otherwise), drawn from PCG32 streams seeded by ``seed``. Every
+        per-call value is opaque, so one compiled kernel serves all windows,
+        intrinsics and seeds.
+        """
+        mi, dr = self._mi, self._dr
+        h, w = window.height, window.width
+        count = h * w * spp
+        k = int(round(spp**0.5))
+        index = dr.arange(mi.UInt32, count)
+        spp_o = dr.opaque(mi.UInt32, spp)
+        pixel = index // spp_o
+        sub = index - pixel * spp_o
+        width_o = dr.opaque(mi.UInt32, w)
+        row = pixel // width_o
+        col = pixel - row * width_o
+        rng = mi.PCG32(size=count, initstate=mi.UInt64(index), initseq=dr.opaque(mi.UInt64, seed))
+        jx, jy = rng.next_float32(), rng.next_float32()
+        if k * k == spp and k > 1:
+            k_o = dr.opaque(mi.UInt32, k)
+            sy = sub // k_o
+            sx = sub - sy * k_o
+            inv_k = dr.opaque(mi.Float, 1.0 / k)
+            jx, jy = (mi.Float(sx) + jx) * inv_k, (mi.Float(sy) + jy) * inv_k
+        u = mi.Float(col) + dr.opaque(mi.Float, window.x0 - 0.5) + jx
+        v = mi.Float(row) + dr.opaque(mi.Float, window.y0 - 0.5) + jy
+        d = mi.Vector3f(
+            (u - dr.opaque(mi.Float, intrinsics.cx)) * dr.opaque(mi.Float, 1.0 / intrinsics.fx),
+            (v - dr.opaque(mi.Float, intrinsics.cy)) * dr.opaque(mi.Float, 1.0 / intrinsics.fy),
+            1.0,
+        )
+        norm = dr.norm(d)
+        unit = d / norm
+        start = dr.opaque(mi.Float, near) * norm
+        ray = mi.Ray3f(unit * start, unit)
+        ray.maxt = dr.opaque(mi.Float, far - near) * norm
+        hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
+        valid = hit.is_valid()
+        shape_id = dr.reinterpret_array(mi.UInt32, hit.shape)
+        is_dynamic = mi.Bool(False)
+        for shape in self.dynamic_ids:
+            is_dynamic |= shape_id == dr.opaque(mi.UInt32, shape)
+        is_dynamic &= valid
+        zero = mi.Float(0.0)
+        inv_spp = dr.opaque(mi.Float, 1.0 / spp)
+        z = dr.select(valid, (start + hit.t) / norm, zero)
+        object_hit = dr.select(is_dynamic, inv_spp, zero)
+        any_hit = dr.select(valid, inv_spp, zero)
+        prim = hit.prim_index
+        # One kernel traces the rays; everything below reads its stored results.
+        dr.eval(z, object_hit, any_hit, is_dynamic, shape_id, prim, d.x, d.y)
+        sums = [
+            dr.block_sum(object_hit, spp),
+            dr.block_sum(any_hit, spp),
+            dr.block_sum(z * inv_spp, spp),
+        ]
+        chosen = dr.compress(is_dynamic)
+        picked = [
+            dr.gather(mi.UInt32, pixel, chosen),
+            dr.gather(mi.UInt32, shape_id, chosen),
+            dr.gather(mi.UInt32, prim, chosen),
+            dr.gather(mi.Float, z, chosen),
+            dr.gather(mi.Float, d.x, chosen),
+            dr.gather(mi.Float, d.y, chosen),
+        ]
+        dr.eval(*sums, *picked)
+        images = [_to_torch(x, np.float32) for x in sums]
+        pix, sid, face, z_hit, dx, dy = (x.numpy() for x in picked)
+        mesh = self._lookup[torch.from_numpy(sid.astype(np.int64))]
+        directions = torch.from_numpy(np.stack([dx, dy, np.ones_like(dx)], -1).astype(np.float64))
+        return PrimaryPass(
+            *images,
+            torch.from_numpy(pix.astype(np.int64)),
+            mesh,
+            torch.from_numpy(face.astype(np.int64)),
+            torch.from_numpy(z_hit.astype(np.float64)),
+            directions,
+        )
 
     def cast(
         self, origins: torch.Tensor, directions: torch.Tensor, max_t: torch.Tensor
@@ -132,11 +251,11 @@ class MitsubaRayCaster:
         )
         ray.maxt = mi.Float(_aligned(max_t.detach().float()))
         hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
-        t = torch.from_numpy(np.array(hit.t, dtype=np.float64))
-        shape_id = torch.from_numpy(
-            np.array(dr.reinterpret_array(mi.UInt32, hit.shape), dtype=np.int64)
-        )
-        face = torch.from_numpy(np.array(hit.prim_index, dtype=np.int64))
+        shape = dr.reinterpret_array(mi.UInt32, hit.shape)
+        dr.eval(hit.t, shape, hit.prim_index)
+        t = _to_torch(hit.t, np.float64)
+        shape_id = _to_torch(shape, np.int64)
+        face = _to_torch(hit.prim_index, np.int64)
         valid = torch.isfinite(t) & (shape_id > 0) & (shape_id < self._lookup.shape[0])
         mesh = torch.where(valid, self._lookup[shape_id.clamp(0, self._lookup.shape[0] - 1)], -1)
         valid &= mesh >= 0
@@ -145,29 +264,6 @@ class MitsubaRayCaster:
             torch.where(valid, mesh, -1),
             torch.where(valid, face, 0),
         )
-
-
-def _primary_rays(
-    intrinsics: Intrinsics, window: Window, spp: int, generator: torch.Generator
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Stratified jittered sample positions ``(H*W*spp, 2)`` (full-image pixel coords) and
-    the flat window pixel index of each."""
-    h, w = window.height, window.width
-    k = int(round(spp**0.5))
-    stratified = k * k == spp
-    jitter = torch.rand((h, w, spp, 2), generator=generator, dtype=torch.float64)
-    if stratified:
-        cells = torch.stack(
-            torch.meshgrid(torch.arange(k), torch.arange(k), indexing="ij"), -1
-        ).reshape(spp, 2)
-        jitter = (cells.to(torch.float64) + jitter) / k
-    v, u = torch.meshgrid(
-        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
-    )
-    pu = (u[..., None] + window.x0 - 0.5) + jitter[..., 0]
-    pv = (v[..., None] + window.y0 - 0.5) + jitter[..., 1]
-    pixel = (torch.arange(h * w).reshape(h, w, 1)).expand(h, w, spp)
-    return torch.stack((pu, pv), -1).reshape(-1, 2), pixel.reshape(-1)
 
 
 def _directions(intrinsics: Intrinsics, uv: torch.Tensor) -> torch.Tensor:
@@ -194,6 +290,8 @@ def _cast_camera_rays(caster, directions, near, far):
 
 def _vertex_arrays(vertices, faces, mesh_index, face_index):
     """Corner positions ``(N, 3, 3)`` of the hit faces (``mesh_index`` into the dynamic meshes)."""
+    if len(vertices) == 1:
+        return vertices[0][faces[0][face_index]]
     corners = vertices[0].new_zeros((mesh_index.shape[0], 3, 3))
     for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
         rows = torch.nonzero(mesh_index == i, as_tuple=True)[0]
@@ -214,6 +312,21 @@ def _interior_depth(
     return torch.where(ok, t, fallback.to(t.dtype))  # d_z = 1, so t is z
 
 
+_NEIGHBOUR_CACHE: dict[tuple, torch.Tensor] = {}
+
+
+def _cached_edge_neighbours(faces: torch.Tensor) -> torch.Tensor:
+    """:func:`edge_neighbours`, cached by the face array's contents."""
+    key = (tuple(faces.shape), hash(faces.numpy().tobytes()))
+    found = _NEIGHBOUR_CACHE.get(key)
+    if found is None:
+        if len(_NEIGHBOUR_CACHE) > 32:
+            _NEIGHBOUR_CACHE.clear()
+        found = edge_neighbours(faces)
+        _NEIGHBOUR_CACHE[key] = found
+    return found
+
+
 def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
     """Stratified samples on the screen-space silhouette edges of one mesh.
 
@@ -225,7 +338,7 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
         vd = v.detach()
         p0, p1, p2 = vd[f[:, 0]], vd[f[:, 1]], vd[f[:, 2]]
         front = (torch.linalg.cross(p1 - p0, p2 - p0, dim=-1) * (p0 + p1 + p2)).sum(-1) < 0
-        across = edge_neighbours(f)
+        across = _cached_edge_neighbours(f)
         boundary = across < 0
         silhouette = boundary | (front[:, None] & ~front[across.clamp(min=0)])
         face_id, edge_id = torch.nonzero(silhouette, as_tuple=True)
@@ -294,27 +407,17 @@ def render_edge_sampled(
     vertices = [v.to(dtype) for v in vertices]
     caster.update(vertices, faces)
     h, w = window.height, window.width
-    uv, pixel = _primary_rays(intrinsics, window, spp, generator)
-    directions = _directions(intrinsics, uv)
-    hit, z_cast = _cast_camera_rays(caster, directions, near, far)
-    is_hit = hit.mesh >= 0
-    is_dynamic = is_hit & (hit.mesh < caster.num_dynamic)
-    z = torch.where(is_hit, z_cast, torch.zeros_like(z_cast)).to(dtype)
-    if bool(is_dynamic.any()):
-        index = torch.nonzero(is_dynamic, as_tuple=True)[0]
-        corners = _vertex_arrays(vertices, faces, hit.mesh[index], hit.face[index])
-        z_dyn = _interior_depth(corners, directions[index].to(dtype), z_cast[index])
-        z = z.index_put((index,), z_dyn)
-    scale = 1.0 / spp
-    count = h * w
-    obj = torch.zeros(count, dtype=dtype).index_add(0, pixel, is_dynamic.to(dtype) * scale)
-    cover = torch.zeros(count, dtype=dtype).index_add(0, pixel, is_hit.to(dtype) * scale)
-    weighted = torch.zeros(count, dtype=dtype).index_add(0, pixel, z * scale)
-
-    needs_grad = torch.is_grad_enabled() and any(v.requires_grad for v in vertices)
-    if needs_grad:  # keep every output attached, even when nothing in view depends on it
-        anchor = sum(v.sum() for v in vertices) * 0.0
-        obj, cover, weighted = obj + anchor, cover + anchor, weighted + anchor
+    primary = caster.primary(intrinsics, window, spp, near, far, seed)
+    obj = primary.object_coverage.to(dtype)
+    cover = primary.coverage.to(dtype)
+    weighted = primary.weighted_depth.to(dtype)
+    needs_grad = any(_carries_derivatives(v) for v in vertices)
+    if needs_grad and primary.pixel.numel():
+        # Interior derivative: each dynamic hit's depth rebuilt from its triangle, entered
+        # as (z - stop_gradient(z)) / spp, so values stay Mitsuba's and gradients are exact.
+        corners = _vertex_arrays(vertices, faces, primary.mesh, primary.face)
+        z = _interior_depth(corners, primary.direction.to(dtype), primary.depth)
+        weighted = weighted.index_add(0, primary.pixel, (z - z.detach()) / spp)
     if boundary and needs_grad:
         obj, cover, weighted = _add_silhouette_term(
             caster,
@@ -329,6 +432,11 @@ def render_edge_sampled(
             obj,
             cover,
             weighted,
+        )
+    if needs_grad:  # keep every output attached, even when nothing in view depends on it
+        anchor = sum(v.sum() for v in vertices) * 0.0
+        obj, cover, weighted = (
+            x if x.requires_grad else x + anchor for x in (obj, cover, weighted)
         )
     obj, cover, weighted = (x.reshape(h, w) for x in (obj, cover, weighted))
     depth = torch.where(
