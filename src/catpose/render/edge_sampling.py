@@ -288,27 +288,34 @@ def _cast_camera_rays(caster, directions, near, far):
     return hit, z
 
 
-def _vertex_arrays(vertices, faces, mesh_index, face_index):
-    """Corner positions ``(N, 3, 3)`` of the hit faces (``mesh_index`` into the dynamic meshes)."""
-    if len(vertices) == 1:
-        return vertices[0][faces[0][face_index]]
-    corners = vertices[0].new_zeros((mesh_index.shape[0], 3, 3))
+def _face_planes(vertices, faces, mesh_index, face_index) -> torch.Tensor:
+    """Plane ``(n, n . p0)`` of each hit face, ``(N, 4)``, with ``n = (p1 - p0) x (p2 - p0)``.
+
+    Planes are formed once per face of each dynamic mesh and then gathered per hit, so
+    the per-hit work (and its backward) is a gather, a dot product and a division.
+    """
+    out = None
     for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
+        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        normal = torch.linalg.cross(p1 - p0, p2 - p0, dim=-1)
+        planes = torch.cat((normal, (normal * p0).sum(-1, keepdim=True)), dim=-1)  # (F, 4)
+        if len(vertices) == 1:
+            return planes[face_index]
         rows = torch.nonzero(mesh_index == i, as_tuple=True)[0]
+        if out is None:
+            out = planes.new_zeros((mesh_index.shape[0], 4))
         if rows.numel():
-            corners = corners.index_put((rows,), v[f[face_index[rows]]])
-    return corners
+            out = out.index_put((rows,), planes[face_index[rows]])
+    return out
 
 
 def _interior_depth(
-    corners: torch.Tensor, directions: torch.Tensor, fallback: torch.Tensor
+    planes: torch.Tensor, directions: torch.Tensor, fallback: torch.Tensor
 ) -> torch.Tensor:
-    """Depth of the ray-plane intersection, differentiable in the triangle corners."""
-    p0, p1, p2 = corners.unbind(1)
-    normal = torch.linalg.cross(p1 - p0, p2 - p0, dim=-1)
-    denom = (normal * directions).sum(-1)
+    """Depth of the ray-plane intersection, differentiable in the planes (so the vertices)."""
+    denom = (planes[:, :3] * directions).sum(-1)
     ok = denom.detach().abs() > 1e-12
-    t = (normal * p0).sum(-1) / torch.where(ok, denom, torch.ones_like(denom))
+    t = planes[:, 3] / torch.where(ok, denom, torch.ones_like(denom))
     return torch.where(ok, t, fallback.to(t.dtype))  # d_z = 1, so t is z
 
 
@@ -408,86 +415,80 @@ def render_edge_sampled(
     caster.update(vertices, faces)
     h, w = window.height, window.width
     primary = caster.primary(intrinsics, window, spp, near, far, seed)
-    obj = primary.object_coverage.to(dtype)
-    cover = primary.coverage.to(dtype)
-    weighted = primary.weighted_depth.to(dtype)
+    # Channels: object coverage, coverage, coverage-weighted depth; (3, H*W).
+    images = torch.stack((primary.object_coverage, primary.coverage, primary.weighted_depth)).to(
+        dtype
+    )
     needs_grad = any(_carries_derivatives(v) for v in vertices)
+    pixels, values = [], []  # zero-valued contributions that carry the derivatives
     if needs_grad and primary.pixel.numel():
         # Interior derivative: each dynamic hit's depth rebuilt from its triangle, entered
         # as (z - stop_gradient(z)) / spp, so values stay Mitsuba's and gradients are exact.
-        corners = _vertex_arrays(vertices, faces, primary.mesh, primary.face)
-        z = _interior_depth(corners, primary.direction.to(dtype), primary.depth)
-        weighted = weighted.index_add(0, primary.pixel, (z - z.detach()) / spp)
+        planes = _face_planes(vertices, faces, primary.mesh, primary.face)
+        z = _interior_depth(planes, primary.direction.to(dtype), primary.depth)
+        moving = (z - z.detach()) / spp
+        zeros = torch.zeros_like(moving)
+        pixels.append(primary.pixel)
+        values.append(torch.stack((zeros, zeros, moving)))
     if boundary and needs_grad:
-        obj, cover, weighted = _add_silhouette_term(
-            caster,
-            vertices,
-            faces,
-            intrinsics,
-            window,
-            density,
-            near,
-            far,
-            generator,
-            obj,
-            cover,
-            weighted,
+        found = _silhouette_contributions(
+            caster, vertices, faces, intrinsics, window, density, near, far, generator
         )
-    if needs_grad:  # keep every output attached, even when nothing in view depends on it
-        anchor = sum(v.sum() for v in vertices) * 0.0
-        obj, cover, weighted = (
-            x if x.requires_grad else x + anchor for x in (obj, cover, weighted)
-        )
-    obj, cover, weighted = (x.reshape(h, w) for x in (obj, cover, weighted))
+        if found is not None:
+            pixels.append(found[0])
+            values.append(found[1].to(dtype))
+    if pixels:
+        images = images.index_add(1, torch.cat(pixels), torch.cat(values, dim=1))
+    elif needs_grad:  # keep the outputs attached even when nothing in view depends on them
+        images = images + sum(v.sum() for v in vertices) * 0.0
+    obj, cover, weighted = images.reshape(3, h, w).unbind(0)
     depth = torch.where(
         cover.detach() > 0, weighted / cover.clamp(min=1e-6), torch.zeros_like(weighted)
     )
     return RenderOutput(depth, obj, cover, weighted, window)
 
 
-def _add_silhouette_term(
-    caster, vertices, faces, intrinsics, window, density, near, far, generator, obj, cover, weighted
+def _silhouette_contributions(
+    caster, vertices, faces, intrinsics, window, density, near, far, generator
 ):
+    """Edge-sampling contributions ``(pixel (N,), values (3, N))`` or None when no sample."""
     parts = [
         _silhouette_samples(v, f, intrinsics, window, density, near, generator)
         for v, f in zip(vertices, faces, strict=True)
     ]
     s = torch.cat([p[0] for p in parts])
     if s.shape[0] == 0:
-        return obj, cover, weighted
+        return None
     normal = torch.cat([p[1] for p in parts])
     weight = torch.cat([p[2] for p in parts])
     z_fg = torch.cat([p[3] for p in parts])
     with torch.no_grad():
-        sd = s.detach()
+        sd = s.detach().double()
+        n = sd.shape[0]
         col = torch.floor(sd[:, 0] - window.x0 + 0.5).long()
         row = torch.floor(sd[:, 1] - window.y0 + 0.5).long()
-        keep = (
-            (col >= 0)
-            & (col < window.width)
-            & (row >= 0)
-            & (row < window.height)
-            & (z_fg > near)
-            & (z_fg < far)
+        inside = (col >= 0) & (col < window.width) & (row >= 0) & (row < window.height)
+        inside &= (z_fg > near) & (z_fg < far)
+        # One cast for both questions: is the silhouette point visible, and what lies
+        # just outside it (the background the silhouette moves over)?
+        directions = _directions(
+            intrinsics, torch.cat((sd, sd + _OUTSIDE_OFFSET_PX * normal.double()))
         )
-        # Visibility of the silhouette point from the camera.
-        d_point = _directions(intrinsics, sd.double())
-        point_hit, point_z = _cast_camera_rays(caster, d_point, near, far)
-        visible = ~(point_hit.mesh >= 0) | (point_z >= z_fg.double() * (1 - _VISIBILITY_SLACK))
-        # What lies just outside the silhouette.
-        d_out = _directions(intrinsics, sd.double() + _OUTSIDE_OFFSET_PX * normal.double())
-        bg_hit, bg_z = _cast_camera_rays(caster, d_out, near, far)
-        bg_any = bg_hit.mesh >= 0
-        bg_obj = bg_any & (bg_hit.mesh < caster.num_dynamic)
-        keep &= visible
-        dtype = obj.dtype
-        delta_obj = 1.0 - bg_obj.to(dtype)
-        delta_cover = 1.0 - bg_any.to(dtype)
-        delta_z = z_fg.to(dtype) - torch.where(bg_any, bg_z, torch.zeros_like(bg_z)).to(dtype)
+        hit, z = _cast_camera_rays(caster, directions, near, far)
+        point_hit, point_z = hit.mesh[:n], z[:n]
+        bg_mesh, bg_z = hit.mesh[n:], z[n:]
+        visible = (point_hit < 0) | (point_z >= z_fg.double() * (1 - _VISIBILITY_SLACK))
+        keep = inside & visible
+        bg_any = bg_mesh >= 0
+        bg_obj = bg_any & (bg_mesh < caster.num_dynamic)
+        delta = torch.stack(
+            (
+                1.0 - bg_obj.double(),
+                1.0 - bg_any.double(),
+                z_fg.double() - torch.where(bg_any, bg_z, 0.0),
+            )
+        )[:, keep]
         pixel = (row * window.width + col)[keep]
     motion = (normal.to(s.dtype) * s).sum(-1)[keep]
     moving = (motion - motion.detach()) * weight[keep].to(s.dtype)
-    obj = obj.index_add(0, pixel, delta_obj[keep] * moving.to(obj.dtype))
-    cover = cover.index_add(0, pixel, delta_cover[keep] * moving.to(obj.dtype))
-    weighted = weighted.index_add(0, pixel, delta_z[keep] * moving.to(obj.dtype))
-    return obj, cover, weighted
+    return pixel, delta.to(s.dtype) * moving
