@@ -173,6 +173,47 @@ def main() -> None:
         rms = np.sqrt((rel**2).mean())
         print(f"{name:28s} relative error RMS {rms:.3f}, seed spread {spread:.3f}")
 
+    print("sample budget of the edge estimator (1 spp): silhouette samples per pixel of silhouette")
+    for density in (1.0, 4.0, 16.0):
+        renderer = MitsubaDepthRenderer(CAMERA, spp=1, silhouette_density=density)
+        grads = np.stack(
+            [_pose_gradient(renderer, vertices, faces, weights, 200 + s) for s in range(args.seeds)]
+        )
+        rel = np.linalg.norm(grads - reference, axis=1) / np.linalg.norm(reference)
+        spread = np.linalg.norm(grads.std(0)) / np.linalg.norm(reference)
+        _, fb = _renderer_times(renderer, vertices, faces, args.repeats)
+        print(
+            f"  density {density:4.0f}: relative error RMS {np.sqrt((rel**2).mean()):.3f}, "
+            f"seed spread {spread:.3f}, fwd+bwd {1e3 * fb:.1f} ms"
+        )
+    print(
+        f"soft rasterizer peak memory at 640x480, {faces.shape[0]} faces: {_softras_peak_mib():.0f} MiB"
+    )
+
+
+def _softras_peak_mib() -> float:
+    """Peak resident memory of a fresh process doing one soft-rasterizer fwd+bwd (minus
+    that process's baseline after imports)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, torch, sys\n"
+        "sys.path.insert(0, 'benchmarks')\n"
+        "import bench_render as b\n"
+        "from catpose.render import SoftRasterizer\n"
+        "v, f = next(iter(b._meshes().values()))\n"
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "leaf = v.clone().requires_grad_()\n"
+        "out = SoftRasterizer(b.CAMERA, sigma=0.5).render(leaf, f)\n"
+        "out.weighted_depth.sum().backward()\n"
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    return float(result.stdout.strip().splitlines()[-1])
+
 
 def _pose_loss_weights() -> torch.Tensor:
     """Per-pixel weights of the test loss: ramps (so that no pose derivative cancels

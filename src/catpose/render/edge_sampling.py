@@ -153,14 +153,22 @@ class MitsubaRayCaster:
         self.params.update()
 
     def primary(
-        self, intrinsics: Intrinsics, window: Window, spp: int, near: float, far: float, seed: int
+        self,
+        intrinsics: Intrinsics,
+        window: Window,
+        spp: int,
+        near: float,
+        far: float,
+        seed: int,
+        with_hits: bool = True,
     ) -> PrimaryPass:
         """Cast ``spp`` jittered rays per window pixel, entirely inside one Dr.Jit kernel.
 
         Sub-pixel positions are stratified on a ``k x k`` grid when ``spp = k^2``
         (uniform otherwise), drawn from PCG32 streams seeded by ``seed``. Every
         per-call value is opaque, so one compiled kernel serves all windows,
-        intrinsics and seeds.
+        intrinsics and seeds. ``with_hits=False`` skips listing the dynamic hits (only
+        needed for derivatives).
         """
         mi, dr = self._mi, self._dr
         h, w = window.height, window.width
@@ -207,12 +215,24 @@ class MitsubaRayCaster:
         any_hit = dr.select(valid, inv_spp, zero)
         prim = hit.prim_index
         # One kernel traces the rays; everything below reads its stored results.
-        dr.eval(z, object_hit, any_hit, is_dynamic, shape_id, prim, d.x, d.y)
+        dr.eval(z, object_hit, any_hit, is_dynamic, shape_id, prim)
         sums = [
             dr.block_sum(object_hit, spp),
             dr.block_sum(any_hit, spp),
             dr.block_sum(z * inv_spp, spp),
         ]
+        if not with_hits:
+            dr.eval(*sums)
+            images = [_to_torch(x, np.float32) for x in sums]
+            empty = torch.zeros(0, dtype=torch.long)
+            return PrimaryPass(
+                *images,
+                empty,
+                empty,
+                empty,
+                torch.zeros(0, dtype=torch.float64),
+                torch.zeros((0, 3), dtype=torch.float64),
+            )
         chosen = dr.compress(is_dynamic)
         picked = [
             dr.gather(mi.UInt32, pixel, chosen),
@@ -414,7 +434,8 @@ def render_edge_sampled(
     vertices = [v.to(dtype) for v in vertices]
     caster.update(vertices, faces)
     h, w = window.height, window.width
-    primary = caster.primary(intrinsics, window, spp, near, far, seed)
+    needs_grad = any(_carries_derivatives(v) for v in vertices)
+    primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
     # Channels: object coverage, coverage, coverage-weighted depth; (3, H*W).
     images = torch.stack((primary.object_coverage, primary.coverage, primary.weighted_depth)).to(
         dtype
