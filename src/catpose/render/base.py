@@ -18,6 +18,7 @@ __all__ = [
     "window_around",
     "canonical_transform",
     "check_mesh_input",
+    "check_mesh_list",
 ]
 
 
@@ -96,6 +97,24 @@ def check_mesh_input(
     if faces.shape[0] == 0:
         raise InputError("faces is empty: nothing to render")
     return vertices, faces
+
+
+def check_mesh_list(vertices: object, faces: object) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Validate one mesh (tensors) or several (equal-length sequences of tensors).
+
+    Returns:
+        ``[(vertices (V, 3), faces (F, 3) int64), ...]``.
+    """
+    vertex_list = [vertices] if isinstance(vertices, torch.Tensor) else vertices
+    face_list = [faces] if isinstance(faces, torch.Tensor) else faces
+    if not isinstance(vertex_list, (list, tuple)) or not isinstance(face_list, (list, tuple)):
+        raise InputError("vertices and faces must be tensors or sequences of tensors")
+    if not vertex_list or len(vertex_list) != len(face_list):
+        raise InputError(f"got {len(vertex_list)} vertex tensors but {len(face_list)} face tensors")
+    return [
+        check_mesh_input(v, f, f"vertices[{i}]")
+        for i, (v, f) in enumerate(zip(vertex_list, face_list, strict=True))
+    ]
 
 
 def window_around(

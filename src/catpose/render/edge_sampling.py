@@ -36,7 +36,14 @@ from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
 from catpose.render.base import RenderOutput, Window
 
-__all__ = ["MitsubaRayCaster", "CastResult", "render_edge_sampled"]
+__all__ = [
+    "MitsubaRayCaster",
+    "CastResult",
+    "PrimaryPass",
+    "render_edge_sampled",
+    "mitsuba_mesh",
+    "aligned_copy",
+]
 
 _VISIBILITY_SLACK = 1e-3  # relative distance before a silhouette point that may hold its own faces
 _OUTSIDE_OFFSET_PX = 1e-2  # the background is looked up this far outside the silhouette
@@ -61,13 +68,37 @@ def _carries_derivatives(tensor: torch.Tensor) -> bool:
     return forward_ad.unpack_dual(tensor).tangent is not None
 
 
+def mitsuba_mesh(
+    name: str,
+    num_vertices: int,
+    num_faces: int,
+    vertices: torch.Tensor | None = None,
+    faces: torch.Tensor | None = None,
+):
+    """A Mitsuba mesh shape of fixed size, optionally filled with ``vertices``/``faces``."""
+    mi = backend.mitsuba()
+    shape = mi.Mesh(
+        name, num_vertices, num_faces, has_vertex_normals=False, has_vertex_texcoords=False
+    )
+    if vertices is not None or faces is not None:
+        params = mi.traverse(shape)
+        if faces is not None:
+            params["faces"] = mi.UInt(faces.numpy().astype(np.uint32).ravel())
+        if vertices is not None:
+            params["vertex_positions"] = mi.Float(
+                aligned_copy(vertices.detach().float().reshape(-1))
+            )
+        params.update()
+    return shape
+
+
 def _to_torch(values, dtype) -> torch.Tensor:
     """A torch copy of an evaluated Dr.Jit array (``.numpy()`` is a fast view; the
     generic ``np.array`` conversion is hundreds of times slower)."""
     return torch.from_numpy(values.numpy().astype(dtype, copy=True))
 
 
-def _aligned(values: torch.Tensor) -> torch.Tensor:
+def aligned_copy(values: torch.Tensor) -> torch.Tensor:
     """A fresh contiguous copy (torch allocates 64-byte aligned buffers).
 
     Dr.Jit maps CPU buffers without copying and bakes their alignment into the kernel
@@ -114,25 +145,19 @@ class MitsubaRayCaster:
         scene_dict: dict = {"type": "scene"}
         shapes = []
         for i, (num_v, num_f) in enumerate(sizes):
-            shape = mi.Mesh(
-                f"dynamic{i}", num_v, num_f, has_vertex_normals=False, has_vertex_texcoords=False
-            )
-            scene_dict[f"dynamic{i}"] = shape
-            shapes.append(shape)
+            shapes.append((f"dynamic{i}", mitsuba_mesh(f"dynamic{i}", num_v, num_f)))
         for i, mesh in enumerate(static_geometry):
-            shape = mi.Mesh(
-                f"static{i}",
-                mesh.num_vertices,
-                mesh.num_faces,
-                has_vertex_normals=False,
-                has_vertex_texcoords=False,
+            name = f"static{i}"
+            shapes.append(
+                (
+                    name,
+                    mitsuba_mesh(
+                        name, mesh.num_vertices, mesh.num_faces, mesh.vertices, mesh.faces
+                    ),
+                )
             )
-            params = mi.traverse(shape)
-            params["faces"] = mi.UInt(mesh.faces.numpy().astype(np.uint32).ravel())
-            params["vertex_positions"] = mi.Float(mesh.vertices.detach().float().numpy().ravel())
-            params.update()
-            scene_dict[f"static{i}"] = shape
-            shapes.append(shape)
+        scene_dict.update(shapes)
+        shapes = [shape for _, shape in shapes]
         self.scene = mi.load_dict(scene_dict)
         self.params = mi.traverse(self.scene)
         self.num_dynamic = len(sizes)
@@ -147,7 +172,7 @@ class MitsubaRayCaster:
         mi = self._mi
         for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
             self.params[f"dynamic{i}.vertex_positions"] = mi.Float(
-                _aligned(v.detach().float().reshape(-1))
+                aligned_copy(v.detach().float().reshape(-1))
             )
             self.params[f"dynamic{i}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
         self.params.update()
@@ -264,12 +289,12 @@ class MitsubaRayCaster:
         if origins.shape[0] == 0:
             empty = torch.zeros(0, dtype=torch.long)
             return CastResult(torch.zeros(0, dtype=torch.float64), empty, empty)
-        o = [_aligned(origins[:, i].detach().float()) for i in range(3)]
-        d = [_aligned(directions[:, i].detach().float()) for i in range(3)]
+        o = [aligned_copy(origins[:, i].detach().float()) for i in range(3)]
+        d = [aligned_copy(directions[:, i].detach().float()) for i in range(3)]
         ray = mi.Ray3f(
             mi.Point3f(*(mi.Float(x) for x in o)), mi.Vector3f(*(mi.Float(x) for x in d))
         )
-        ray.maxt = mi.Float(_aligned(max_t.detach().float()))
+        ray.maxt = mi.Float(aligned_copy(max_t.detach().float()))
         hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
         shape = dr.reinterpret_array(mi.UInt32, hit.shape)
         dr.eval(hit.t, shape, hit.prim_index)

@@ -14,8 +14,13 @@ from catpose import backend
 from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh
-from catpose.render.base import RenderOutput, Window, canonical_transform, check_mesh_input
-from catpose.render.edge_sampling import MitsubaRayCaster, render_edge_sampled
+from catpose.render.base import RenderOutput, Window, canonical_transform, check_mesh_list
+from catpose.render.edge_sampling import (
+    MitsubaRayCaster,
+    aligned_copy,
+    mitsuba_mesh,
+    render_edge_sampled,
+)
 from catpose.render.integrator import register_depth_integrator
 
 __all__ = ["MitsubaDepthRenderer"]
@@ -30,14 +35,6 @@ class _SceneSlot:
     integrator: object
     dynamic_keys: list[str]
     static_keys: list[str]
-
-
-def _as_list(value, name: str) -> list:
-    if isinstance(value, torch.Tensor):
-        return [value]
-    if isinstance(value, Sequence) and value and all(isinstance(v, torch.Tensor) for v in value):
-        return list(value)
-    raise InputError(f"{name} must be a tensor or a non-empty sequence of tensors")
 
 
 class MitsubaDepthRenderer:
@@ -163,22 +160,11 @@ class MitsubaDepthRenderer:
         dynamic_keys, static_keys, static_meshes = [], [], []
         for i, (num_v, num_f) in enumerate(sizes):
             name = f"dynamic{i}"
-            scene_dict[name] = mi.Mesh(
-                name, num_v, num_f, has_vertex_normals=False, has_vertex_texcoords=False
-            )
+            scene_dict[name] = mitsuba_mesh(name, num_v, num_f)
             dynamic_keys.append(name)
         for i, mesh in enumerate(self._static):
             name = f"static{i}"
-            shape = mi.Mesh(
-                name,
-                mesh.num_vertices,
-                mesh.num_faces,
-                has_vertex_normals=False,
-                has_vertex_texcoords=False,
-            )
-            shape_params = mi.traverse(shape)
-            shape_params["faces"] = mi.UInt(mesh.faces.numpy().astype(np.uint32).ravel())
-            shape_params.update()
+            shape = mitsuba_mesh(name, mesh.num_vertices, mesh.num_faces, faces=mesh.faces)
             scene_dict[name] = shape
             static_keys.append(name)
             static_meshes.append(shape)
@@ -239,16 +225,7 @@ class MitsubaDepthRenderer:
         """
         mi = backend.mitsuba()
         dr = backend.drjit()
-        vertex_list = _as_list(vertices, "vertices")
-        face_list = _as_list(faces, "faces")
-        if len(vertex_list) != len(face_list):
-            raise InputError(
-                f"got {len(vertex_list)} vertex tensors but {len(face_list)} face tensors"
-            )
-        checked = [
-            check_mesh_input(v, f, f"vertices[{i}]")
-            for i, (v, f) in enumerate(zip(vertex_list, face_list, strict=True))
-        ]
+        checked = check_mesh_list(vertices, faces)
         window = window or Window.full(self.intrinsics)
         if window.width < 1 or window.height < 1:
             raise InputError(f"window must have a positive size, got {window}")
@@ -271,7 +248,7 @@ class MitsubaDepthRenderer:
             params[f"{key}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
         for key, mesh in zip(slot.static_keys, self._static, strict=True):
             moved = mesh.vertices.double() @ transform.T
-            params[f"{key}.vertex_positions"] = mi.Float(moved.float().numpy().ravel())
+            params[f"{key}.vertex_positions"] = mi.Float(aligned_copy(moved.float().reshape(-1)))
         flat = [
             (v.to(torch.float32) @ transform.to(torch.float32).T).reshape(-1).contiguous()
             for v, _ in checked

@@ -13,11 +13,11 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from catpose import backend
 from catpose.errors import InputError
 from catpose.geometry._checks import check_finite, check_tensor
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import check_faces
+from catpose.render.edge_sampling import MitsubaRayCaster
 
 __all__ = ["RaycastResult", "raycast_depth", "pixel_ray_directions"]
 
@@ -65,18 +65,6 @@ def pixel_ray_directions(intrinsics: Intrinsics, samples_per_axis: int = 1) -> n
     return out
 
 
-def _mitsuba_scene(vertices: np.ndarray, faces: np.ndarray):
-    mi = backend.mitsuba()
-    mesh = mi.Mesh(
-        "object", len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False
-    )
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, dtype=np.float32).ravel())
-    params["faces"] = mi.UInt(np.ascontiguousarray(faces, dtype=np.uint32).ravel())
-    params.update()
-    return mi.load_dict({"type": "scene", "object": mesh})
-
-
 def raycast_depth(
     vertices: torch.Tensor,
     faces: torch.Tensor,
@@ -109,25 +97,20 @@ def raycast_depth(
         raise InputError("faces is empty: nothing to render")
     if not 0 < near < far:
         raise InputError(f"need 0 < near < far, got near={near}, far={far}")
-    mi = backend.mitsuba()
     h, w = intrinsics.height, intrinsics.width
-    scene = _mitsuba_scene(vertices.detach().cpu().numpy(), faces.cpu().numpy())
-    dirs = pixel_ray_directions(intrinsics, samples_per_axis).reshape(-1, 3).astype(np.float32)
-    ray = mi.Ray3f(mi.Point3f(0.0, 0.0, 0.0), mi.Vector3f(dirs[:, 0], dirs[:, 1], dirs[:, 2]))
-    hit = scene.ray_intersect_preliminary(ray, coherent=True)
-    t = np.array(hit.t, dtype=np.float64)
-    prim = np.array(hit.prim_index, dtype=np.int64)
-    z = np.where(np.isfinite(t), t * dirs[:, 2], 0.0)
-    valid = np.isfinite(t) & (z >= near) & (z <= far)
-    z = np.where(valid, z, 0.0).reshape(-1, h, w)
+    caster = MitsubaRayCaster([(vertices.shape[0], faces.shape[0])])
+    caster.update([vertices.detach()], [faces])
+    dirs = torch.from_numpy(pixel_ray_directions(intrinsics, samples_per_axis).reshape(-1, 3))
+    hit = caster.cast(
+        torch.zeros_like(dirs), dirs, torch.full((dirs.shape[0],), far / float(dirs[:, 2].min()))
+    )
+    z = torch.where(hit.mesh >= 0, hit.t * dirs[:, 2], torch.zeros_like(hit.t))
+    valid = (hit.mesh >= 0) & (z >= near) & (z <= far)
+    z = torch.where(valid, z, torch.zeros_like(z)).reshape(-1, h, w)
     valid = valid.reshape(-1, h, w)
     hits = valid.sum(0)
-    depth = np.where(hits > 0, z.sum(0) / np.maximum(hits, 1), 0.0)
-    coverage = hits / valid.shape[0]
+    depth = torch.where(hits > 0, z.sum(0) / hits.clamp(min=1), torch.zeros_like(z[0]))
+    coverage = hits.double() / valid.shape[0]
     centre = (valid.shape[0] - 1) // 2 if samples_per_axis % 2 else 0
-    face = np.where(valid[centre], prim.reshape(-1, h, w)[centre], -1)
-    return RaycastResult(
-        torch.from_numpy(depth.astype(np.float32)),
-        torch.from_numpy(coverage.astype(np.float32)),
-        torch.from_numpy(face),
-    )
+    face = torch.where(valid[centre], hit.face.reshape(-1, h, w)[centre], -1)
+    return RaycastResult(depth.float(), coverage.float(), face)

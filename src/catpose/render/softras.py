@@ -24,7 +24,7 @@ import torch
 from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
-from catpose.render.base import RenderOutput, Window, check_mesh_input
+from catpose.render.base import RenderOutput, Window, check_mesh_list
 from catpose.render.soft_common import (
     DEFAULT_MAX_PAIRS,
     enumerate_pixel_pairs,
@@ -92,14 +92,7 @@ class SoftRasterizer:
         ``seed`` is accepted for interface compatibility (the render is deterministic).
         """
         del seed
-        vertex_list = [vertices] if isinstance(vertices, torch.Tensor) else list(vertices)
-        face_list = [faces] if isinstance(faces, torch.Tensor) else list(faces)
-        if not vertex_list or len(vertex_list) != len(face_list):
-            raise InputError("vertices and faces must be tensors or sequences of equal length")
-        meshes = [
-            check_mesh_input(v, f, f"vertices[{i}]")
-            for i, (v, f) in enumerate(zip(vertex_list, face_list, strict=True))
-        ]
+        meshes = check_mesh_list(vertices, faces)
         dtype = torch.float64 if any(v.dtype == torch.float64 for v, _ in meshes) else torch.float32
         window = window or Window.full(self.intrinsics)
         all_v, all_f, dynamic, neighbours = [], [], [], []
