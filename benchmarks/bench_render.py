@@ -191,9 +191,9 @@ def main() -> None:
     )
 
 
-def _softras_peak_mib() -> float:
-    """Peak resident memory of a fresh process doing one soft-rasterizer fwd+bwd (minus
-    that process's baseline after imports)."""
+def _softras_peak_mib() -> tuple[float, float]:
+    """(peak, baseline) resident memory in MiB of a fresh process doing one
+    soft-rasterizer fwd+bwd; the baseline is read after imports and mesh building."""
     import subprocess
     import sys
 
@@ -207,12 +207,13 @@ def _softras_peak_mib() -> float:
         "leaf = v.clone().requires_grad_()\n"
         "out = SoftRasterizer(b.CAMERA, sigma=0.5).render(leaf, f)\n"
         "out.weighted_depth.sum().backward()\n"
-        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, base / 1024)\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
-    return float(result.stdout.strip().splitlines()[-1])
+    peak, base = result.stdout.strip().splitlines()[-1].split()
+    return float(peak), float(base)
 
 
 def _pose_loss_weights() -> torch.Tensor:

@@ -333,3 +333,17 @@ def test_bad_input_and_meshes_behind_the_camera():
     out.weighted_depth.sum().backward()
     assert torch.isfinite(behind.grad).all()
     assert math.isfinite(float(out.depth.detach().sum()))
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_mesh_crossing_the_camera_plane_keeps_gradients_finite(estimator):
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    vertices = torch.tensor(sphere.vertices, dtype=torch.float64)
+    vertices[0] = torch.tensor([0.0, 0.0, 0.0], dtype=torch.float64)  # a vertex exactly on z = 0
+    leaf = (vertices + torch.tensor([0.0, 0.0, 0.2], dtype=torch.float64)).requires_grad_()
+    out = MitsubaDepthRenderer(CAMERA, spp=4, estimator=estimator).render(
+        leaf, torch.tensor(sphere.faces), seed=0
+    )
+    (out.weighted_depth.double() * _smooth_weights()).sum().backward()
+    assert torch.isfinite(out.depth).all() and torch.isfinite(leaf.grad).all()
+    assert float(out.mask.detach().sum()) > 0

@@ -399,13 +399,18 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
         c = f[face_id, edge_id]
         in_front = (vd[a, 2] > near) & (vd[b, 2] > near) & (vd[c, 2] > near)
         a, b, c = a[in_front], b[in_front], c[in_front]
-    z = v[:, 2]
-    screen = torch.stack(
-        (intrinsics.fx * v[:, 0] / z + intrinsics.cx, intrinsics.fy * v[:, 1] / z + intrinsics.cy),
-        -1,
-    )
+
+    def project(points: torch.Tensor) -> torch.Tensor:  # only vertices in front of the camera
+        return torch.stack(
+            (
+                intrinsics.fx * points[:, 0] / points[:, 2] + intrinsics.cx,
+                intrinsics.fy * points[:, 1] / points[:, 2] + intrinsics.cy,
+            ),
+            -1,
+        )
+
     with torch.no_grad():
-        sa, sb, sc = screen[a].detach(), screen[b].detach(), screen[c].detach()
+        sa, sb, sc = project(vd[a]), project(vd[b]), project(vd[c])
         edge = sb - sa
         length = edge.norm(dim=-1)
         # Keep edges with a part inside the window (generous box test).
@@ -419,7 +424,7 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
         a, b, c, sa, sb, sc, edge, length = (x[inside] for x in (a, b, c, sa, sb, sc, edge, length))
         empty = a.shape[0] == 0
     if empty:
-        zeros = screen.new_zeros((0, 2))
+        zeros = v.new_zeros((0, 2))
         return zeros, zeros.detach(), zeros[:, 0].detach(), zeros[:, 0].detach()
     with torch.no_grad():
         normal = torch.stack((edge[:, 1], -edge[:, 0]), -1) / length[:, None]
@@ -434,9 +439,9 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
         jitter = torch.rand(slot.shape[0], generator=generator, dtype=torch.float64)
         tau = ((slot + jitter) / counts[which].double()).clamp(0, 1).to(v.dtype)
         weight = (length.double()[which] / counts[which].double()).to(v.dtype)
-        inv_z = (1 - tau) / z.detach()[a[which]] + tau / z.detach()[b[which]]
+        inv_z = (1 - tau) / vd[a[which], 2] + tau / vd[b[which], 2]
         z_fg = 1.0 / inv_z
-    s = (1 - tau)[:, None] * screen[a[which]] + tau[:, None] * screen[b[which]]
+    s = (1 - tau)[:, None] * project(v[a[which]]) + tau[:, None] * project(v[b[which]])
     return s, normal[which], weight, z_fg
 
 
