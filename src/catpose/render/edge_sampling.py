@@ -241,11 +241,14 @@ class MitsubaRayCaster:
         prim = hit.prim_index
         # One kernel traces the rays; everything below reads its stored results.
         dr.eval(z, object_hit, any_hit, is_dynamic, shape_id, prim)
-        sums = [
-            dr.block_sum(object_hit, spp),
-            dr.block_sum(any_hit, spp),
-            dr.block_sum(z * inv_spp, spp),
-        ]
+        if spp == 1:  # one ray per pixel: the per-ray values are the pixel values
+            sums = [object_hit, any_hit, z]
+        else:
+            sums = [
+                dr.block_sum(object_hit, spp),
+                dr.block_sum(any_hit, spp),
+                dr.block_sum(z * inv_spp, spp),
+            ]
         if not with_hits:
             dr.eval(*sums)
             images = [_to_torch(x, np.float32) for x in sums]
