@@ -22,9 +22,9 @@ import torch
 import trimesh
 
 from catpose import backend
-from catpose.cli.demo import mug_like_mesh
 from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix
 from catpose.render import MitsubaDepthRenderer, SoftRasterizer
+from catpose.shapes import template
 
 CAMERA = Intrinsics.nocs_real()
 
@@ -36,7 +36,7 @@ def _posed(vertices: torch.Tensor, scale: float) -> torch.Tensor:
 
 
 def _meshes():
-    mug = mug_like_mesh()
+    mug = template("mug")
     sphere = trimesh.creation.icosphere(subdivisions=5)
     return {
         f"mug ({mug.num_faces} faces)": (_posed(mug.vertices, 0.25), mug.faces),

@@ -14,7 +14,7 @@ fd_rotation: 0.001
 fd_log_scale: 0.001
 recovery_iterations: 60
 recovery_lr: 0.01
-cases: [quad, sphere, cube, mug]
+cases: [quad, sphere, cube, bottle, bowl, camera, can, laptop, mug]
 renderers:
   - {name: mitsuba-edge, kind: mitsuba, spp: 4, boundary: true, estimator: edge}
   - {name: mitsuba-projective, kind: mitsuba, spp: 4, boundary: true, estimator: projective}

@@ -1,4 +1,4 @@
-"""``catpose demo``: render a mug-like mesh at a pose with Mitsuba and write its depth.
+"""``catpose demo``: render the mug template at a pose with Mitsuba and write its depth.
 
 Until the end-to-end pipeline lands this is the smallest real job exercising the
 whole stack: the backend (libLLVM check, variant, threads), the geometry core
@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["add_parser", "run", "mug_like_mesh"]
+__all__ = ["add_parser", "run"]
 
 
 def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser(
         "demo",
-        help="render a mug-like object with Mitsuba and write its depth image",
+        help="render the mug template with Mitsuba and write its depth image",
         description=(
-            "Render a mug-like mesh (NOCS object frame) at a known pose with Mitsuba's LLVM "
+            "Render the mug template (NOCS object frame) at a known pose with Mitsuba's LLVM "
             "backend and write the depth image (16-bit PNG in mm, float EXR in m), a preview, "
             "the posed mesh and the pose, then check the depth against trimesh ray casting."
         ),
@@ -48,33 +48,6 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
 
 
-def mug_like_mesh(radius: float = 0.4, height: float = 1.0, wall: float = 0.06, sections: int = 48):
-    """A closed, outward-oriented mug-like mesh (+y up): a revolved cup and a torus handle.
-
-    Returns:
-        A :class:`catpose.geometry.TriangleMesh` in the NOCS frame (bbox centred, diagonal 1).
-    """
-    import trimesh
-
-    from catpose.geometry import TriangleMesh, normalize_to_unit_diagonal
-
-    profile = np.array(
-        [[0.0, 0.0], [radius, 0.0], [radius, height], [radius - wall, height],
-         [radius - wall, wall], [0.0, wall]]
-    )  # fmt: skip
-    cup = trimesh.creation.revolve(profile, sections=sections)
-    if cup.volume < 0:
-        cup.invert()
-    handle = trimesh.creation.torus(major_radius=0.28 * height, minor_radius=0.045 * height)
-    handle.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))
-    handle.apply_translation([radius + 0.12 * height, 0.0, 0.5 * height])
-    mesh = trimesh.util.concatenate([cup, handle])
-    z_up_to_y_up = trimesh.transformations.rotation_matrix(-math.pi / 2, [1, 0, 0])
-    mesh.apply_transform(z_up_to_y_up)
-    vertices, _, _ = normalize_to_unit_diagonal(torch.as_tensor(mesh.vertices, dtype=torch.float64))
-    return TriangleMesh(vertices.float(), torch.as_tensor(mesh.faces, dtype=torch.int64))
-
-
 def run(args: argparse.Namespace) -> int:
     from catpose import backend
     from catpose.errors import InputError
@@ -89,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from catpose.io.exr import write_depth_exr
     from catpose.io.images import write_depth_png, write_depth_preview
     from catpose.render import raycast_depth
+    from catpose.shapes import template
 
     if args.distance <= 0 or args.size <= 0:
         raise InputError("--distance and --size must be positive")
@@ -100,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         f"backend: Mitsuba {info.mitsuba_version} ({info.variant}), Dr.Jit {info.drjit_version}, "
         f"{info.threads} threads, libLLVM {info.libllvm.major if info.libllvm else '-'}"
     )
-    mesh = mug_like_mesh()
+    mesh = template("mug")
     # Upright on a table seen from 35 degrees above, turned 40 degrees about its axis:
     # object +y (up) maps to camera (0, -cos e, -sin e), i.e. up in the image.
     elevation, yaw = math.radians(35.0), math.radians(40.0)
@@ -110,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     pose = Similarity(torch.tensor(args.size), rotation, torch.tensor([0.02, 0.03, args.distance]))
     posed = pose.apply(mesh.vertices)
     print(
-        f"mesh: mug-like, {mesh.num_vertices} vertices, {mesh.num_faces} faces, "
+        f"mesh: mug template, {mesh.num_vertices} vertices, {mesh.num_faces} faces, "
         f"pose s={args.size:.3f} m, t=({0.02:.2f}, {0.03:.2f}, {args.distance:.2f}) m"
     )
     render_start = time.perf_counter()

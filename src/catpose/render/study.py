@@ -1,7 +1,7 @@
 """The rasterizer-vs-path-traced gradient study (``catpose compare-gradients``).
 
-On fixed cases (a quad at constant depth, a sphere, a cube and a mug-like
-template, each with and without a wall behind) the pose gradient of every
+On fixed cases (a quad at constant depth, a sphere, a cube and the six category
+templates, each with and without a wall behind) the pose gradient of every
 renderer in a preset is compared with central finite differences of a high-spp
 Mitsuba forward render, for two losses:
 
@@ -161,13 +161,22 @@ def _cube() -> TriangleMesh:
     return TriangleMesh(v, torch.tensor(b.faces))
 
 
-def _mug() -> TriangleMesh:
-    from catpose.cli.demo import mug_like_mesh
+def _category_template(name: str):
+    def build() -> TriangleMesh:
+        from catpose.shapes import template
 
-    return mug_like_mesh().to(torch.float64)
+        return template(name).to(torch.float64)
+
+    return build
 
 
-_CASE_BUILDERS = {"quad": _quad, "sphere": _sphere, "cube": _cube, "mug": _mug}
+_CASE_BUILDERS = {"quad": _quad, "sphere": _sphere, "cube": _cube}
+_CASE_BUILDERS.update(
+    {
+        name: _category_template(name)
+        for name in ("bottle", "bowl", "camera", "can", "laptop", "mug")
+    }
+)
 
 
 def standard_cases(names: list[str]) -> list[StudyCase]:
@@ -357,7 +366,7 @@ def run_gradient_study(config: StudyConfig, progress: bool = True) -> dict[str, 
         results["cases"].append(entry)
     bar.close()
     recovery = {}
-    recovery_cases = [c for c in cases if c.name in ("cube", "mug") and c.wall is None]
+    recovery_cases = [c for c in cases if c.name in ("cube", "mug", "laptop") and c.wall is None]
     for case in tqdm(recovery_cases, desc="pose recovery", disable=not progress):
         target_renderer = MitsubaDepthRenderer(intrinsics, spp=config.reference_spp, boundary=False)
         with torch.no_grad():

@@ -1,0 +1,101 @@
+"""Category shapes: procedural families, templates (mean shapes) and the category registry.
+
+>>> instance = make_instance("mug", seed=3)   # a mug in the NOCS object frame
+>>> mesh = template("bottle")                 # the bottle template (mean parameters)
+
+Meshes are closed, manifold and outward-oriented, between 1k and 5k faces, in the
+NOCS object frame: bounding-box centred, +y up, bounding-box diagonal 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+import torch
+
+from catpose.geometry import TriangleMesh, normalize_to_unit_diagonal
+from catpose.shapes.families import FAMILIES
+from catpose.shapes.registry import CATEGORIES, CATEGORY_INFO, CategoryInfo, category_info
+
+__all__ = [
+    "CATEGORIES",
+    "CATEGORY_INFO",
+    "CategoryInfo",
+    "category_info",
+    "ShapeInstance",
+    "make_instance",
+    "template",
+    "metric_scale",
+]
+
+
+@dataclass(frozen=True)
+class ShapeInstance:
+    """A sampled instance: its normalised mesh, category, parameters and seed."""
+
+    mesh: TriangleMesh
+    category: str
+    params: object
+    seed: int | None
+
+
+MIN_FACES, MAX_FACES = 1000, 5000
+
+
+def _normalised(mesh) -> TriangleMesh:
+    """NOCS frame (bbox centred, diagonal 1), refined to at least ``MIN_FACES`` faces.
+
+    Coarse meshes (boxes, cylinders) are refined by splitting long edges (shared edges
+    split alike, so the mesh stays closed) until the face count is in range: DeformNet
+    needs vertices spread over the surface, not only at box corners.
+    """
+    import trimesh
+
+    vertices, _, _ = normalize_to_unit_diagonal(
+        torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float64)
+    )
+    v, f = vertices.numpy(), np.asarray(mesh.faces)
+    max_edge = 0.2
+    while len(f) < MIN_FACES:
+        v, f = trimesh.remesh.subdivide_to_size(
+            vertices.numpy(), np.asarray(mesh.faces), max_edge=max_edge
+        )
+        max_edge *= 0.8
+    if len(f) > MAX_FACES:  # pragma: no cover - the families stay below it
+        raise RuntimeError(f"shape has {len(f)} faces, more than {MAX_FACES}")
+    return TriangleMesh(
+        torch.as_tensor(v, dtype=torch.float32), torch.as_tensor(f, dtype=torch.int64)
+    )
+
+
+def make_instance(category: str, seed: int) -> ShapeInstance:
+    """A random instance of ``category`` (same seed, same mesh)."""
+    info = category_info(category)
+    family = FAMILIES[info.name]
+    params = family.sample(np.random.default_rng(int(seed)))
+    return ShapeInstance(_normalised(params.build()), info.name, params, int(seed))
+
+
+@cache
+def _template(name: str) -> TriangleMesh:
+    return _normalised(FAMILIES[name].mean().build())
+
+
+def template(category: str) -> TriangleMesh:
+    """The category template: the family at the midpoint of every parameter range."""
+    return _template(category_info(category).name)
+
+
+def metric_scale(mesh: TriangleMesh, category: str, rng: np.random.Generator) -> float:
+    """A realistic metric scale (bounding-box diagonal, metres) for a normalised mesh.
+
+    Draws the category's real-world height (or width) uniformly from its range and
+    converts it to the diagonal through the mesh's own proportions.
+    """
+    info = category_info(category)
+    axis = 1 if info.size_axis == "y" else 0
+    extent = float(mesh.vertices[:, axis].max() - mesh.vertices[:, axis].min())
+    size = float(rng.uniform(*info.height_range))
+    return size / extent

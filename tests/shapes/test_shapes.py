@@ -1,0 +1,72 @@
+"""Category shapes: closed outward meshes in the NOCS frame (checked with trimesh and scipy)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from catpose.errors import UnknownCategoryError
+from catpose.shapes import CATEGORIES, category_info, make_instance, metric_scale, template
+
+SYMMETRIC = [c for c in CATEGORIES if category_info(c).symmetric]
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+@pytest.mark.parametrize("which", ["template", 0, 1, 2])
+def test_meshes_are_closed_outward_and_in_the_nocs_frame(category, which):
+    mesh = template(category) if which == "template" else make_instance(category, which).mesh
+    tm = mesh.to_trimesh()
+    assert tm.is_watertight and tm.is_winding_consistent
+    assert tm.volume > 0  # outward normals
+    assert 1000 <= len(tm.faces) <= 5000
+    lo, hi = tm.bounds
+    np.testing.assert_allclose((lo + hi) / 2, 0.0, atol=1e-6)
+    assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=1e-6)
+    assert len(tm.split(only_watertight=False)) == 1  # one connected solid (unions are exact)
+
+
+@pytest.mark.parametrize("category", SYMMETRIC)
+def test_symmetric_categories_are_symmetric_about_y(category):
+    vertices = template(category).vertices.double().numpy()
+    angle = 2 * math.pi / 48 * 5  # a multiple of the revolution step
+    c, s = math.cos(angle), math.sin(angle)
+    rotation = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    distance, _ = cKDTree(vertices).query(vertices @ rotation.T)
+    assert distance.max() < 1e-5
+
+
+def test_mug_handle_points_to_plus_x_and_laptop_lid_opens_up():
+    # The bbox is centred, so the cup (most of the volume) sits on -x, the handle on +x.
+    assert template("mug").to_trimesh().center_mass[0] < -0.03
+    for seed in range(3):
+        laptop = make_instance("laptop", seed)
+        angle = laptop.params.lid_angle_deg
+        assert 60 <= angle <= 130
+        # The lid rises above the base: the y extent grows with the opening angle.
+        extent = laptop.mesh.to_trimesh().extents
+        assert extent[1] > 0.25 * extent[0]
+
+
+def test_instances_are_seeded_and_vary():
+    a, b, c = make_instance("bottle", 4), make_instance("bottle", 4), make_instance("bottle", 5)
+    assert torch.equal(a.mesh.vertices, b.mesh.vertices) and a.params == b.params
+    assert a.params != c.params
+    assert template("bottle") is template("bottle")  # cached
+
+
+def test_registry_and_metric_sizes():
+    assert CATEGORIES == ("bottle", "bowl", "camera", "can", "laptop", "mug")
+    assert [category_info(c).nocs_id for c in CATEGORIES] == [1, 2, 3, 4, 5, 6]
+    assert category_info(6).name == "mug" and category_info("MUG").name == "mug"
+    with pytest.raises(UnknownCategoryError, match="teapot"):
+        category_info("teapot")
+    with pytest.raises(UnknownCategoryError):
+        make_instance("chair", 0)
+    rng = np.random.default_rng(0)
+    mesh = template("mug")
+    height = float(mesh.vertices[:, 1].max() - mesh.vertices[:, 1].min())
+    for _ in range(20):
+        scale = metric_scale(mesh, "mug", rng)
+        assert 0.08 <= scale * height <= 0.13
