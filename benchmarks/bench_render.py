@@ -36,10 +36,11 @@ def _posed(vertices: torch.Tensor, scale: float) -> torch.Tensor:
 
 
 def _meshes():
-    mug = template("mug")
+    """The ~2.5k-face case (the bowl template, 2688 faces, concave) and a 20k-face sphere."""
+    bowl = template("bowl")
     sphere = trimesh.creation.icosphere(subdivisions=5)
     return {
-        f"mug ({mug.num_faces} faces)": (_posed(mug.vertices, 0.25), mug.faces),
+        f"bowl ({bowl.num_faces} faces)": (_posed(bowl.vertices, 0.25), bowl.faces),
         f"sphere ({len(sphere.faces)} faces)": (
             _posed(torch.tensor(sphere.vertices) * 0.5, 0.25),
             torch.tensor(sphere.faces),
@@ -186,8 +187,10 @@ def main() -> None:
             f"  density {density:4.0f}: relative error RMS {np.sqrt((rel**2).mean()):.3f}, "
             f"seed spread {spread:.3f}, fwd+bwd {1e3 * fb:.1f} ms"
         )
+    peak, base = _softras_peak_mib()
     print(
-        f"soft rasterizer peak memory at 640x480, {faces.shape[0]} faces: {_softras_peak_mib():.0f} MiB"
+        f"soft rasterizer at 640x480, {faces.shape[0]} faces, fwd+bwd: peak resident memory "
+        f"{peak:.0f} MiB for the whole process ({base:.0f} MiB before rendering)"
     )
 
 
