@@ -196,21 +196,27 @@ def main() -> None:
 
 def _softras_peak_mib() -> tuple[float, float]:
     """(peak, baseline) resident memory in MiB of a fresh process doing one
-    soft-rasterizer fwd+bwd; the baseline is read after imports and mesh building."""
+    soft-rasterizer fwd+bwd. The peak is VmHWM after resetting it (``clear_refs``)
+    once the imports and meshes are done; a forked child would otherwise inherit the
+    benchmark's own high-water mark."""
     import subprocess
     import sys
 
     code = (
-        "import resource, torch, sys\n"
+        "import sys\n"
         "sys.path.insert(0, 'benchmarks')\n"
         "import bench_render as b\n"
         "from catpose.render import SoftRasterizer\n"
+        "def status(key):\n"
+        "    line = [l for l in open('/proc/self/status') if l.startswith(key)][0]\n"
+        "    return float(line.split()[1]) / 1024\n"
         "v, f = next(iter(b._meshes().values()))\n"
-        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "open('/proc/self/clear_refs', 'w').write('5')\n"
+        "base = status('VmRSS')\n"
         "leaf = v.clone().requires_grad_()\n"
         "out = SoftRasterizer(b.CAMERA, sigma=0.5).render(leaf, f)\n"
         "out.weighted_depth.sum().backward()\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, base / 1024)\n"
+        "print(status('VmHWM'), base)\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
