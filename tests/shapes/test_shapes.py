@@ -70,3 +70,17 @@ def test_registry_and_metric_sizes():
     for _ in range(20):
         scale = metric_scale(mesh, "mug", rng)
         assert 0.08 <= scale * height <= 0.13
+
+
+def test_handle_region_finds_the_handle_and_undoes_the_normalisation():
+    from catpose.shapes import handle_region
+
+    for seed in (0, 1):
+        mug = make_instance("mug", seed)
+        v = mug.mesh.vertices.double().numpy()
+        handle = handle_region(mug, v)
+        assert 0.05 < handle.mean() < 0.6  # the torus vertices
+        assert (v[handle, 0] > v[~handle, 0].mean()).all()  # all on the +x side
+        family = v * mug.diagonal + np.asarray(mug.centre)
+        assert abs(family[:, 1].min()) < 1e-6  # the family's cup stands on y = 0
+    assert not handle_region(make_instance("can", 0), np.zeros((4, 3))).any()

@@ -28,23 +28,30 @@ __all__ = [
     "make_instance",
     "template",
     "metric_scale",
+    "handle_region",
 ]
 
 
 @dataclass(frozen=True)
 class ShapeInstance:
-    """A sampled instance: its normalised mesh, category, parameters and seed."""
+    """A sampled instance: its normalised mesh, category, parameters and seed.
+
+    ``centre`` and ``diagonal`` undo the NOCS normalisation:
+    ``family_coordinates = mesh.vertices * diagonal + centre``.
+    """
 
     mesh: TriangleMesh
     category: str
     params: object
     seed: int | None
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    diagonal: float = 1.0
 
 
 MIN_FACES, MAX_FACES = 1000, 5000
 
 
-def _normalised(mesh) -> TriangleMesh:
+def _normalised(mesh) -> tuple[TriangleMesh, tuple[float, float, float], float]:
     """NOCS frame (bbox centred, diagonal 1), refined to at least ``MIN_FACES`` faces.
 
     Coarse meshes (boxes, cylinders) are refined by splitting long edges (shared edges
@@ -53,7 +60,7 @@ def _normalised(mesh) -> TriangleMesh:
     """
     import trimesh
 
-    vertices, _, _ = normalize_to_unit_diagonal(
+    vertices, centre, diagonal = normalize_to_unit_diagonal(
         torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float64)
     )
     v, f = vertices.numpy(), np.asarray(mesh.faces)
@@ -65,9 +72,10 @@ def _normalised(mesh) -> TriangleMesh:
         max_edge *= 0.8
     if len(f) > MAX_FACES:  # pragma: no cover - the families stay below it
         raise RuntimeError(f"shape has {len(f)} faces, more than {MAX_FACES}")
-    return TriangleMesh(
+    normalised = TriangleMesh(
         torch.as_tensor(v, dtype=torch.float32), torch.as_tensor(f, dtype=torch.int64)
     )
+    return normalised, tuple(float(c) for c in centre), float(diagonal)
 
 
 def make_instance(category: str, seed: int) -> ShapeInstance:
@@ -75,12 +83,13 @@ def make_instance(category: str, seed: int) -> ShapeInstance:
     info = category_info(category)
     family = FAMILIES[info.name]
     params = family.sample(np.random.default_rng(int(seed)))
-    return ShapeInstance(_normalised(params.build()), info.name, params, int(seed))
+    mesh, centre, diagonal = _normalised(params.build())
+    return ShapeInstance(mesh, info.name, params, int(seed), centre, diagonal)
 
 
 @cache
 def _template(name: str) -> TriangleMesh:
-    return _normalised(FAMILIES[name].mean().build())
+    return _normalised(FAMILIES[name].mean().build())[0]
 
 
 def template(category: str) -> TriangleMesh:
@@ -99,3 +108,20 @@ def metric_scale(mesh: TriangleMesh, category: str, rng: np.random.Generator) ->
     extent = float(mesh.vertices[:, axis].max() - mesh.vertices[:, axis].min())
     size = float(rng.uniform(*info.height_range))
     return size / extent
+
+
+def handle_region(instance: ShapeInstance, points: np.ndarray) -> np.ndarray:
+    """Which object-frame points of a mug lie on its handle (outside the cup's radius).
+
+    Args:
+        instance: A mug instance.
+        points: ``(N, 3)`` points in the instance's normalised object frame.
+
+    Returns:
+        ``(N,)`` bool.
+    """
+    if instance.category != "mug":
+        return np.zeros(len(points), dtype=bool)
+    family = np.asarray(points, dtype=np.float64) * instance.diagonal + np.asarray(instance.centre)
+    radial = np.hypot(family[:, 0], family[:, 2])  # the cup's axis is the family's y axis
+    return radial > instance.params.radius * 1.02
