@@ -1,0 +1,1 @@
+"""Synthetic tabletop scenes: specs, sampling, rendering with sensor models, dataset generation."""

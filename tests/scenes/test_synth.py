@@ -1,0 +1,232 @@
+"""Synthetic scenes: geometry of the sampling, rendered maps against trimesh, resumable output."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+import yaml
+from trimesh.ray.ray_triangle import RayMeshIntersector
+
+from catpose.cli import main
+from catpose.errors import ConfigError
+from catpose.geometry import load_mesh
+from catpose.io.exr import read_depth_exr
+from catpose.io.images import read_depth_png
+from catpose.io.nocs import read_coord_png
+from catpose.scenes.sampling import sample_scene
+from catpose.scenes.spec import SceneSpec, load_spec
+
+SMALL = "120.0,118.0,47.3,35.6,96,72"
+
+
+def _spec(tmp_path, **overrides):
+    data = {
+        "name": "t",
+        "views": 2,
+        "intrinsics": SMALL,
+        "sensor": "clean",
+        "distance": [0.7, 0.9],
+        **overrides,
+    }
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_objects_rest_on_the_table_without_overlap():
+    for seed in range(5):
+        scene = sample_scene(SceneSpec(), seed)
+        footprints = []
+        for obj in scene.objects:
+            world = obj.pose.apply(obj.instance.mesh.vertices.double())
+            assert abs(float(world[:, 1].min())) < 1e-6  # standing on y = 0
+            assert float(torch.linalg.det(obj.pose.rotation)) == pytest.approx(1.0)
+            centre = obj.pose.translation[[0, 2]].numpy()
+            radius = float(
+                torch.linalg.norm(world[:, [0, 2]] - obj.pose.translation[[0, 2]], dim=1).max()
+            )
+            footprints.append((centre, radius))
+        for i, (ci, ri) in enumerate(footprints):
+            for cj, rj in footprints[i + 1 :]:
+                assert np.linalg.norm(ci - cj) > ri + rj
+
+
+def test_rendered_depth_mask_and_nocs_maps_agree_with_trimesh(tmp_path):
+    out = tmp_path / "data"
+    assert (
+        main(
+            [
+                "synth",
+                "--spec",
+                str(_spec(tmp_path)),
+                "--out",
+                str(out),
+                "--num-scenes",
+                "2",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    checked = 0
+    for gt_path in sorted(out.glob("*_gt.json")):
+        name = gt_path.name[:4]
+        gt = json.loads(gt_path.read_text())
+        k = gt["intrinsics"]
+        depth = read_depth_exr(out / f"{name}_depth.exr")
+        png = read_depth_png(out / f"{name}_depth.png")
+        assert np.abs(png - depth).max() <= 0.0005 + 1e-6
+        from PIL import Image
+
+        mask = np.asarray(Image.open(out / f"{name}_mask.png"))
+        coord = read_coord_png(out / f"{name}_coord.png")
+        meta = (out / f"{name}_meta.txt").read_text().split()
+        assert meta[1::3] == [str(inst["class_id"]) for inst in gt["instances"]]
+        # Independent oracle: trimesh casts the centre rays at the posed instance meshes.
+        meshes = []
+        for inst in gt["instances"]:
+            mesh = load_mesh(out / inst["mesh"]).to_trimesh()
+            mesh.apply_transform(np.asarray(inst["sRT"]))
+            mesh.metadata["id"] = inst["instance_id"]
+            meshes.append(mesh)
+        v, u = np.mgrid[0 : k["height"], 0 : k["width"]]
+        dirs = np.stack(
+            [(u - k["cx"]) / k["fx"], (v - k["cy"]) / k["fy"], np.ones(u.shape)], -1
+        ).reshape(-1, 3)
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        best = np.full(len(dirs), np.inf)
+        ids = np.full(len(dirs), 255)
+        for mesh in meshes:
+            loc, ray, _ = RayMeshIntersector(mesh).intersects_location(
+                np.zeros_like(dirs), dirs, multiple_hits=False
+            )
+            z = loc[:, 2]
+            closer = z < best[ray]
+            best[ray[closer]] = z[closer]
+            ids[ray[closer]] = mesh.metadata["id"]
+        ids = ids.reshape(mask.shape)
+        on_objects = (ids != 255) & (mask != 255)
+        assert (ids == mask).mean() > 0.995  # grazing rays at silhouettes aside
+        assert np.abs(depth[on_objects] - best.reshape(mask.shape)[on_objects]).max() < 1e-4
+        # NOCS map: back-projected pixels, taken into the object frame by the inverse sRT.
+        for inst in gt["instances"]:
+            sel = mask == inst["instance_id"]
+            z = depth[sel]
+            rows, cols = np.nonzero(sel)
+            pts = np.stack(
+                [
+                    (cols - k["cx"]) * z / k["fx"],
+                    (rows - k["cy"]) * z / k["fy"],
+                    z,
+                    np.ones_like(z),
+                ],
+                1,
+            )
+            obj = (np.linalg.inv(np.asarray(inst["sRT"])) @ pts.T).T[:, :3] + 0.5
+            assert np.abs(obj - coord[sel]).max() < 1.5 / 255 + 1e-3
+            checked += 1
+    assert checked > 0
+
+
+def test_synth_resumes_and_is_deterministic(tmp_path):
+    spec = _spec(tmp_path, sensor="structured_light")
+    first, second = tmp_path / "a", tmp_path / "b"
+    assert (
+        main(
+            [
+                "synth",
+                "--spec",
+                str(spec),
+                "--out",
+                str(first),
+                "--num-scenes",
+                "2",
+                "--seed",
+                "5",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    shutil.copytree(first, second)
+    (second / "0002_gt.json").unlink()  # an interrupted frame: its gt.json was never written
+    (second / "0002_depth.png").unlink()
+    assert (
+        main(
+            [
+                "synth",
+                "--spec",
+                str(spec),
+                "--out",
+                str(second),
+                "--num-scenes",
+                "2",
+                "--seed",
+                "5",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    for path in first.rglob("*"):
+        if path.is_file():
+            assert path.read_bytes() == (second / path.relative_to(first)).read_bytes(), path.name
+
+
+def test_structured_light_has_holes_noise_and_millimetre_steps(tmp_path):
+    out = tmp_path / "sl"
+    spec = _spec(tmp_path, sensor="structured_light", views=1)
+    assert (
+        main(["synth", "--spec", str(spec), "--out", str(out), "--num-scenes", "3", "--quiet"]) == 0
+    )
+    clean_spec = _spec(tmp_path, sensor="clean", views=1)
+    ref = tmp_path / "clean"
+    assert (
+        main(
+            ["synth", "--spec", str(clean_spec), "--out", str(ref), "--num-scenes", "3", "--quiet"]
+        )
+        == 0
+    )
+    holes, diffs = [], []
+    for path in sorted(out.glob("*_depth.exr")):
+        noisy = read_depth_exr(path)
+        clean = read_depth_exr(ref / path.name)
+        valid = (noisy > 0) & (clean > 0)
+        np.testing.assert_allclose(
+            noisy[noisy > 0] * 1000, np.rint(noisy[noisy > 0] * 1000), atol=2e-3
+        )
+        holes.append(((noisy == 0) & (clean > 0)).mean())
+        diffs.append(np.median(np.abs(noisy[valid] - clean[valid])))
+    assert max(holes) > 0.001  # projector shadows and grazing dropout
+    assert 0.0002 < float(np.median(diffs)) < 0.006  # millimetres of axial noise
+
+
+def test_bad_specs_are_rejected(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"colour": 1}))
+    with pytest.raises(ConfigError, match="unknown scene spec keys: colour"):
+        load_spec(bad)
+    with pytest.raises(ConfigError, match="categories"):
+        SceneSpec(categories=["teapot"])
+    with pytest.raises(ConfigError, match="sensor"):
+        SceneSpec(sensor="lidar")
+    assert (
+        main(["synth", "--spec", str(bad), "--out", str(tmp_path / "x"), "--num-scenes", "1"]) == 2
+    )
+    assert (
+        main(
+            [
+                "synth",
+                "--spec",
+                str(_spec(tmp_path)),
+                "--out",
+                str(tmp_path / "x"),
+                "--num-scenes",
+                "0",
+            ]
+        )
+        == 2
+    )
