@@ -6,7 +6,6 @@ import shutil
 import numpy as np
 import pytest
 import torch
-import trimesh
 import yaml
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
