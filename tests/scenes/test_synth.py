@@ -229,3 +229,23 @@ def test_bad_specs_are_rejected(tmp_path):
         )
         == 2
     )
+
+
+def test_structured_light_axial_noise_follows_the_formula():
+    from catpose.geometry import Intrinsics
+    from catpose.scenes.render import render_view
+    from catpose.scenes.sampling import Scene, look_at
+
+    spec = SceneSpec(sensor="structured_light", intrinsics=SMALL)
+    intr = Intrinsics.parse(SMALL)
+    for distance in (0.6, 1.2):
+        # Looking straight down at the table: a fronto-parallel plane at `distance`.
+        camera = look_at(np.array([0.0, distance, 0.0]), np.zeros(3), up=np.array([0.0, 0.0, 1.0]))
+        scene = Scene([], [camera], intr, 0)
+        frame = render_view(scene, 0, spec, np.random.default_rng(1))
+        centre = frame.clean_depth > 0
+        centre[:18], centre[-18:], centre[:, :24], centre[:, -24:] = False, False, False, False
+        residual = (frame.depth - frame.clean_depth)[centre & (frame.depth > 0)]
+        sigma = 0.0012 + 0.0019 * (distance - 0.4) ** 2
+        expected = np.sqrt(sigma**2 + 0.001**2 / 12)  # plus the 1 mm quantisation
+        assert float(residual.std()) == pytest.approx(expected, rel=0.15)

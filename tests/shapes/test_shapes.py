@@ -84,3 +84,32 @@ def test_handle_region_finds_the_handle_and_undoes_the_normalisation():
         family = v * mug.diagonal + np.asarray(mug.centre)
         assert abs(family[:, 1].min()) < 1e-6  # the family's cup stands on y = 0
     assert not handle_region(make_instance("can", 0), np.zeros((4, 3))).any()
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_instances_of_a_category_differ_measurably(category):
+    from catpose.geometry import chamfer_distance, sample_surface
+
+    gen = torch.Generator().manual_seed(0)
+    a = make_instance(category, 10).mesh
+    b = make_instance(category, 11).mesh
+    pa = sample_surface(a.vertices.double(), a.faces, 8000, gen)
+    pb = sample_surface(b.vertices.double(), b.faces, 8000, gen)
+    pa2 = sample_surface(a.vertices.double(), a.faces, 8000, gen)
+    between = float(chamfer_distance(pa, pb))
+    within = float(chamfer_distance(pa, pa2))  # sampling noise of the same shape
+    assert between > 3 * within
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_shipped_template_files_match_the_code(category):
+    from pathlib import Path
+
+    from catpose.geometry import load_mesh
+
+    shipped = load_mesh(
+        Path(__file__).resolve().parents[2] / "scenes" / "templates" / f"{category}.obj"
+    )
+    current = template(category)
+    assert torch.equal(shipped.faces, current.faces)
+    assert (shipped.vertices - current.vertices).abs().max() < 1e-6  # regenerate them if this fails

@@ -23,6 +23,7 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--num-scenes", type=int, required=True, help="number of scenes")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -35,9 +36,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.num_scenes < 1:
         raise InputError(f"--num-scenes must be at least 1, got {args.num_scenes}")
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
     spec = load_spec(args.spec)
     backend.init()
-    written = synthesize(spec, args.out, args.num_scenes, args.seed, progress=not args.quiet)
+    written = synthesize(
+        spec, args.out, args.num_scenes, args.seed, progress=not args.quiet, workers=args.workers
+    )
     print(
         f"wrote {written} new frames to {args.out} ({args.num_scenes} scenes x {spec.views} views)"
     )
