@@ -1,0 +1,1 @@
+"""Datasets and derived data (coarse point clouds)."""
