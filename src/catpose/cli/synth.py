@@ -15,7 +15,7 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         description=(
             "Sample tabletop scenes of the spec's categories, render every view with Mitsuba "
             "(z-depth with the spec's sensor model, instance mask, NOCS coordinate map) and "
-            "write them in the NOCS per-image layout with XXXX_gt.json ground truth and the "
+            "write them in the NOCS per-image layout with NNNN_gt.json ground truth and the "
             "instance meshes. Re-running continues where it stopped (complete frames are kept)."
         ),
     )

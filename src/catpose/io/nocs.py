@@ -1,9 +1,9 @@
 """The NOCS per-image layout (writing catpose's synthetic frames; reading them back).
 
-Per image ``XXXX``: ``XXXX_depth.png`` (uint16 mm), ``XXXX_depth.exr`` (float32 m),
-``XXXX_mask.png`` (255 = background, instances 1-based), ``XXXX_coord.png`` (RGB =
+Per image ``NNNN``: ``NNNN_depth.png`` (uint16 mm), ``NNNN_depth.exr`` (float32 m),
+``NNNN_mask.png`` (255 = background, instances 1-based), ``NNNN_coord.png`` (RGB =
 255 * (x, y, 1 - z) of the NOCS coordinate in [0, 1]^3, the NOCS convention),
-``XXXX_meta.txt`` (``inst_id cls_id model_id`` per line) and ``XXXX_gt.json``
+``NNNN_meta.txt`` (``inst_id cls_id model_id`` per line) and ``NNNN_gt.json``
 (written last: its presence marks a complete frame).
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 from catpose.errors import CorruptFileError, MissingFileError
 from catpose.io.atomic import atomic_write_text
 from catpose.io.exr import write_depth_exr
-from catpose.io.images import read_depth_png, write_depth_png, write_png
+from catpose.io.images import write_depth_png, write_png
 
 __all__ = [
     "write_frame",
@@ -86,7 +86,7 @@ def frame_complete(folder: Path, name: str) -> bool:
 
 
 def read_gt(path: str | os.PathLike) -> dict[str, Any]:
-    """Read an ``XXXX_gt.json``."""
+    """Read an ``NNNN_gt.json``."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path)
@@ -94,6 +94,3 @@ def read_gt(path: str | os.PathLike) -> dict[str, Any]:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CorruptFileError(path, f"not valid JSON ({exc})") from exc
-
-
-__all__ += ["read_depth_png"]

@@ -38,7 +38,7 @@ class _Params:
 
     @classmethod
     def ranges(cls) -> dict[str, tuple[float, float]]:
-        raise NotImplementedError  # every family defines its own ranges
+        raise TypeError(f"{cls.__name__} is not a shape family (families define their ranges)")
 
     @classmethod
     def sample(cls, rng: np.random.Generator):
