@@ -94,3 +94,141 @@ def read_gt(path: str | os.PathLike) -> dict[str, Any]:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CorruptFileError(path, f"not valid JSON ({exc})") from exc
+
+
+# ---------------------------------------------------------------- reading real NOCS data
+NOCS_CAMERA_INVALID = 32001
+
+
+def read_nocs_depth(path: str | os.PathLike) -> np.ndarray:
+    """A NOCS depth PNG in metres: REAL275's uint16 mm, or CAMERA25's 3-channel encoding.
+
+    CAMERA25 stores ``depth = G * 256 + R`` (the NOCS code reads the BGR array as
+    ``[:, :, 1] * 256 + [:, :, 2]``), with 32001 meaning "no depth".
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        with Image.open(path) as img:
+            array = np.asarray(img)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
+    if array.ndim == 3 and array.shape[2] >= 3:
+        rgb = array[..., :3].astype(np.uint32)
+        mm = rgb[..., 1] * 256 + rgb[..., 0]
+        mm[mm == NOCS_CAMERA_INVALID] = 0
+    elif array.ndim == 2:
+        mm = array.astype(np.uint32)
+    else:
+        raise CorruptFileError(path, f"unexpected depth image shape {array.shape}")
+    return (mm.astype(np.float64) / 1000.0).astype(np.float32)
+
+
+def read_nocs_mask(path: str | os.PathLike) -> np.ndarray:
+    """A NOCS mask (uint8, 255 = background, instances 1-based); 3-channel masks use the
+    channel the NOCS code reads (the third of its BGR array: red)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        with Image.open(path) as img:
+            array = np.asarray(img)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
+    if array.ndim == 3:
+        array = array[..., 0]
+    return array.astype(np.uint8)
+
+
+def read_nocs_meta(path: str | os.PathLike) -> list[tuple[int, int, str]]:
+    """``(inst_id, cls_id, model_id)`` per line (REAL: 3 fields; CAMERA: the synset too)."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) not in (3, 4):
+            raise CorruptFileError(
+                path, f"line {number}: expected 3 or 4 fields, got {len(fields)}"
+            )
+        try:
+            rows.append((int(fields[0]), int(fields[1]), fields[-1]))
+        except ValueError:
+            raise CorruptFileError(path, f"line {number}: ids must be integers") from None
+    return rows
+
+
+class _NumpyOnlyUnpickler:
+    """An unpickler that builds numpy arrays and plain builtins and nothing else."""
+
+    _ALLOWED = {
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy._core.numeric", "_frombuffer"),
+        ("builtins", "dict"),
+        ("builtins", "list"),
+        ("builtins", "tuple"),
+        ("builtins", "set"),
+        ("builtins", "frozenset"),
+        ("builtins", "bytearray"),
+        ("builtins", "slice"),
+        ("builtins", "complex"),
+        ("_codecs", "encode"),
+    }
+
+    @classmethod
+    def load(cls, handle):
+        import pickle
+
+        allowed = cls._ALLOWED
+
+        class Restricted(pickle.Unpickler):
+            def find_class(self, module, name):
+                if (module, name) in allowed:
+                    return super().find_class(module, name)
+                raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+
+        return Restricted(handle, encoding="latin1").load()
+
+
+def load_nocs_pickle(path: str | os.PathLike) -> dict[str, Any]:
+    """A NOCS ground-truth pickle (``gt_RTs``, ``gt_scales``, ...), loaded with an
+    unpickler restricted to numpy arrays and builtins: a pickle that tries to call
+    anything else raises :class:`CorruptFileError` instead of running code."""
+    import pickle
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        with open(path, "rb") as handle:
+            data = _NumpyOnlyUnpickler.load(handle)
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        ImportError,
+        IndexError,
+    ) as exc:
+        raise CorruptFileError(path, f"not a safe NOCS pickle ({exc})") from exc
+    if not isinstance(data, dict):
+        raise CorruptFileError(path, "a NOCS ground-truth pickle must hold a dict")
+    return data
+
+
+__all__ += ["read_nocs_depth", "read_nocs_mask", "read_nocs_meta", "load_nocs_pickle"]
