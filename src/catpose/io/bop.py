@@ -1,0 +1,94 @@
+"""BOP scenewise datasets (``scene_camera.json``, ``scene_gt.json``, ``depth/``, ``mask_visib/``).
+
+Units on disk: ``cam_t_m2c`` in millimetres, depth PNG values times ``depth_scale``
+give millimetres; returned in metres. Rotations are row-major 3x3, OpenCV frame.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from catpose.errors import CorruptFileError, MissingFileError
+from catpose.geometry import Intrinsics
+from catpose.io.images import read_depth_png
+
+__all__ = ["BopObject", "BopFrame", "read_bop_scene", "read_bop_depth", "read_bop_mask"]
+
+
+@dataclass(frozen=True)
+class BopObject:
+    """One annotated object: model id, 4x4 model->camera pose (metres), its index in the frame."""
+
+    obj_id: int
+    pose: np.ndarray
+    index: int
+
+
+@dataclass(frozen=True)
+class BopFrame:
+    """A frame of a scene: id, intrinsics, depth scale (mm per unit) and objects."""
+
+    image_id: int
+    intrinsics: Intrinsics
+    depth_scale: float
+    objects: list[BopObject]
+
+
+def _json(path: Path):
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(path, f"not valid JSON ({exc})") from exc
+
+
+def read_bop_scene(
+    scene_dir: str | os.PathLike, width: int = 640, height: int = 480
+) -> list[BopFrame]:
+    """All frames of a BOP scene folder, sorted by image id."""
+    scene_dir = Path(scene_dir)
+    cameras = _json(scene_dir / "scene_camera.json")
+    truths = _json(scene_dir / "scene_gt.json")
+    frames = []
+    for key in sorted(cameras, key=int):
+        cam = cameras[key]
+        try:
+            k = np.asarray(cam["cam_K"], dtype=np.float64).reshape(3, 3)
+            scale = float(cam.get("depth_scale", 1.0))
+            objects = []
+            for index, entry in enumerate(truths.get(key, [])):
+                pose = np.eye(4)
+                pose[:3, :3] = np.asarray(entry["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
+                pose[:3, 3] = np.asarray(entry["cam_t_m2c"], dtype=np.float64).reshape(3) / 1000.0
+                objects.append(BopObject(int(entry["obj_id"]), pose, index))
+        except (KeyError, ValueError, TypeError) as exc:
+            raise CorruptFileError(scene_dir / "scene_gt.json", f"frame {key}: {exc}") from exc
+        frames.append(BopFrame(int(key), Intrinsics.from_matrix(k, width, height), scale, objects))
+    return frames
+
+
+def read_bop_depth(scene_dir: str | os.PathLike, frame: BopFrame) -> np.ndarray:
+    """The frame's depth in metres (``depth/NNNNNN.png`` times ``depth_scale`` mm)."""
+    return read_depth_png(
+        Path(scene_dir) / "depth" / f"{frame.image_id:06d}.png", frame.depth_scale
+    )
+
+
+def read_bop_mask(scene_dir: str | os.PathLike, frame: BopFrame, obj: BopObject) -> np.ndarray:
+    """The visible mask of one object (``mask_visib/NNNNNN_KKKKKK.png``) as bool."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(scene_dir) / "mask_visib" / f"{frame.image_id:06d}_{obj.index:06d}.png"
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img) > 0
+    except (UnidentifiedImageError, OSError) as exc:
+        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
