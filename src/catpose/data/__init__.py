@@ -1,1 +1,5 @@
-"""Datasets and derived data (coarse point clouds)."""
+"""Datasets and derived data: object crops for training/evaluation, coarse point clouds."""
+
+from catpose.data.crops import GroundTruth, GroundTruthAccessError, ObjectCropDataset
+
+__all__ = ["ObjectCropDataset", "GroundTruth", "GroundTruthAccessError"]
