@@ -110,3 +110,19 @@ def test_choose_views_spreads_rotations_and_mean_shift_drops_far_points():
     strays = rng.uniform(-0.05, 0.05, (30, 3)) + np.array([2.0, 0.0, 0.0])
     keep = mean_shift_inliers(np.concatenate([surface, strays]))
     assert keep[:2000].all() and not keep[2000:].any()
+
+
+def test_missing_views_are_rendered_and_complete_the_cloud(tmp_path):
+    data = _dataset(tmp_path, "clean", views=1)
+    assert main(["coarse-pc", "--data", str(data), "--views", "1", "--quiet"]) == 0
+    single = json.loads((data / "coarse" / "summary.json").read_text())
+    before = {k: trimesh.load(data / "coarse" / f"{k}.ply").vertices for k in single}
+    assert main(["coarse-pc", "--data", str(data), "--views", "4", "--quiet"]) == 0
+    summary = json.loads((data / "coarse" / "summary.json").read_text())
+    for key, row in summary.items():
+        assert row["rendered_views"] == 3
+        mesh = load_mesh(data / row["mesh"]).to_trimesh()
+        after = trimesh.load(data / "coarse" / f"{key}.ply").vertices
+        _, precision, _ = trimesh.proximity.closest_point(mesh, after[::10])
+        assert np.percentile(precision, 95) < 0.01
+        assert _completeness(after, mesh) < _completeness(np.asarray(before[key]), mesh)

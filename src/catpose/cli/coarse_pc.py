@@ -29,6 +29,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         default=0.08,
         help="mean-shift bandwidth, object units (default 0.08)",
     )
+    parser.add_argument(
+        "--no-render", action="store_true",
+        help="do not render extra Mitsuba views for instances seen in fewer than --views images",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -41,10 +45,22 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--views must be at least 1 and --bandwidth positive")
     if not args.data.is_dir():
         raise MissingFileError(args.data)
-    summary = build_coarse_clouds(args.data, args.views, args.bandwidth, progress=not args.quiet)
-    print(f"{'instance':24s} {'category':9s} {'views':>5s} {'points':>7s} {'removed':>7s}")
+    from catpose import backend
+
+    backend.init()
+    summary = build_coarse_clouds(
+        args.data,
+        args.views,
+        args.bandwidth,
+        progress=not args.quiet,
+        render_missing=not args.no_render,
+    )
+    print(
+        f"{'instance':24s} {'category':9s} {'views':>5s} {'rendered':>8s} {'points':>7s} {'removed':>7s}"
+    )
     for key, row in summary.items():
         print(
-            f"{key:24s} {row['category']:9s} {row['views']:5d} {row['points']:7d} {row['removed']:7d}"
+            f"{key:24s} {row['category']:9s} {row['views']:5d} {row['rendered_views']:8d} "
+            f"{row['points']:7d} {row['removed']:7d}"
         )
     return 0

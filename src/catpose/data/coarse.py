@@ -1,7 +1,8 @@
 """Coarse object point clouds fused from several views (the paper's weak shape supervision).
 
 For each instance of a dataset, up to ``views`` images are chosen by farthest rotation
-sampling with the quaternion distance ``min(|q1 - q2|, |q1 + q2|)``; its masked depth
+sampling with the quaternion distance ``min(|q1 - q2|, |q1 + q2|)`` (instances seen in
+fewer images get the missing views rendered with Mitsuba); its masked depth
 in each is back-projected and taken into the normalised object frame with the
 ground-truth pose (used here and only here), fused, and cleaned by mean shift: points
 outside the largest mode's cluster (mixed edge pixels, sensor outliers) are dropped.
@@ -150,8 +151,63 @@ def mean_shift_inliers(
     return counts[label] >= min_share * counts.max()
 
 
+def render_extra_views(
+    instance: InstanceViews, data: Path, count: int, seed: int
+) -> list[np.ndarray]:
+    """Object-frame clouds of ``count`` extra Mitsuba views of an instance seen too rarely.
+
+    The instance (its normalised mesh at its metric scale) is rendered alone with the
+    dataset's intrinsics and sensor model, at rotations picked by farthest rotation
+    sampling away from the views it already has, 0.7 m in front of the camera.
+    """
+    from catpose.geometry import load_mesh, random_rotations
+    from catpose.scenes.render import render_view
+    from catpose.scenes.sampling import PlacedObject, Scene, look_at
+    from catpose.scenes.spec import SceneSpec
+    from catpose.shapes import ShapeInstance
+
+    if count <= 0:
+        return []
+    gt = read_gt(data / f"{instance.frames[0]}_gt.json")
+    intr = Intrinsics(**gt["intrinsics"])
+    spec = SceneSpec(sensor=gt.get("sensor", "clean"))
+    mesh = load_mesh(data / instance.mesh)
+    shape = ShapeInstance(mesh, instance.category, None, None)
+    have = Similarity.from_matrix(torch.tensor(np.stack(instance.poses)))
+    scale = float(have.scale[0])
+    taken = matrix_to_quaternion(have.rotation)
+    candidates = random_rotations(512, seed=seed, dtype=torch.float64)
+    cand_q = matrix_to_quaternion(candidates)
+    nearest = torch.stack([quaternion_distance(cand_q, q[None]) for q in taken]).amin(0)
+    eye, target = np.array([0.0, 5.0, 0.0]), np.array([0.0, 5.0, 0.7])
+    camera = look_at(eye, target)  # world->camera: camera at y = 5 looking along +z
+    clouds = []
+    for k in range(count):
+        pick = int(nearest.argmax())
+        nearest = torch.minimum(nearest, quaternion_distance(cand_q, cand_q[pick : pick + 1]))
+        # Object -> camera rotation candidates[pick]: world rotation = camera^T @ it.
+        world_rotation = camera.rotation.T @ candidates[pick]
+        pose = Similarity(
+            torch.tensor(scale, dtype=torch.float64), world_rotation, torch.tensor(target)
+        )
+        scene = Scene([PlacedObject(shape, pose)], [camera], intr, 0)
+        frame = render_view(scene, 0, spec, np.random.default_rng([seed, k]))
+        points = backproject(
+            torch.from_numpy(frame.depth.astype(np.float64)),
+            intr,
+            torch.from_numpy(frame.mask == 1),
+        )
+        if points.shape[0]:
+            clouds.append(frame.poses[0].inverse().apply(points).numpy())
+    return clouds
+
+
 def build_coarse_clouds(
-    data: Path, views: int = 16, bandwidth: float = 0.35, progress: bool = True
+    data: Path,
+    views: int = 16,
+    bandwidth: float = 0.35,
+    progress: bool = True,
+    render_missing: bool = True,
 ) -> dict[str, dict]:
     """Fuse, clean and save a coarse cloud per instance as ``data/coarse/<key>.ply``.
 
@@ -171,6 +227,12 @@ def build_coarse_clouds(
     ):
         chosen = choose_views(instance.poses, views)
         points = fuse_instance(data, instance, chosen)
+        extra = views - len(chosen) if render_missing else 0
+        if extra > 0:
+            seed = int(
+                np.frombuffer(key.encode()[:8].ljust(8, b"\0"), dtype=np.uint64)[0] % (2**31)
+            )
+            points = np.concatenate([points, *render_extra_views(instance, data, extra, seed)])
         keep = mean_shift_inliers(points, bandwidth)
         cloud = points[keep]
         with atomic_path(out / f"{key}.ply") as tmp:
@@ -179,6 +241,7 @@ def build_coarse_clouds(
             "category": instance.category,
             "mesh": instance.mesh,
             "views": len(chosen),
+            "rendered_views": max(extra, 0),
             "available_views": len(instance.frames),
             "points": int(keep.sum()),
             "removed": int((~keep).sum()),

@@ -120,7 +120,7 @@ def handle_region(instance: ShapeInstance, points: np.ndarray) -> np.ndarray:
     Returns:
         ``(N,)`` bool.
     """
-    if instance.category != "mug":
+    if instance.category != "mug" or instance.params is None:
         return np.zeros(len(points), dtype=bool)
     family = np.asarray(points, dtype=np.float64) * instance.diagonal + np.asarray(instance.centre)
     radial = np.hypot(family[:, 0], family[:, 2])  # the cup's axis is the family's y axis
