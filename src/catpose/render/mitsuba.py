@@ -79,7 +79,7 @@ class MitsubaDepthRenderer:
         spp: int = 4,
         boundary: bool = True,
         estimator: str = "edge",
-        silhouette_density: float = 4.0,
+        silhouette_density: float = 2.0,
         silhouette_spp: int | None = None,
         near: float = 1e-3,
         far: float = 100.0,
