@@ -16,7 +16,7 @@ recovery_iterations: 60
 recovery_lr: 0.01
 cases: [quad, sphere, cube, bottle, bowl, camera, can, laptop, mug]
 renderers:
-  - {name: mitsuba-edge, kind: mitsuba, spp: 4, boundary: true, estimator: edge}
+  - {name: mitsuba-edge, kind: mitsuba, spp: 4, boundary: true, estimator: edge, silhouette_density: 4}
   - {name: mitsuba-projective, kind: mitsuba, spp: 4, boundary: true, estimator: projective}
   - {name: mitsuba-interior, kind: mitsuba, spp: 4, boundary: false, estimator: edge}
   - {name: softras, kind: softras, sigma: 0.5, gamma: 0.0001}
