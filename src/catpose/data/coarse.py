@@ -27,9 +27,7 @@ from catpose.geometry import (
     matrix_to_quaternion,
     quaternion_distance,
 )
-from catpose.io.exr import read_depth_exr
-from catpose.io.images import read_depth_png
-from catpose.io.nocs import read_gt
+from catpose.io.nocs import read_frame_depth, read_gt, read_nocs_mask
 
 __all__ = [
     "InstanceViews",
@@ -88,22 +86,15 @@ def choose_views(poses: list[np.ndarray], count: int) -> list[int]:
     return chosen
 
 
-def _depth(data: Path, name: str) -> np.ndarray:
-    exr = data / f"{name}_depth.exr"
-    return read_depth_exr(exr) if exr.is_file() else read_depth_png(data / f"{name}_depth.png")
-
-
 def fuse_instance(data: Path, instance: InstanceViews, views: list[int]) -> np.ndarray:
     """Object-frame points ``(M, 3)`` of the instance from the chosen views."""
-    from PIL import Image
-
     clouds = []
     for i in views:
         name = instance.frames[i]
         gt = read_gt(data / f"{name}_gt.json")
         intr = Intrinsics(**gt["intrinsics"])
-        depth = torch.from_numpy(_depth(data, name).astype(np.float64))
-        mask = np.asarray(Image.open(data / f"{name}_mask.png")) == instance.ids[i]
+        depth = torch.from_numpy(read_frame_depth(data, name).astype(np.float64))
+        mask = read_nocs_mask(data / f"{name}_mask.png") == instance.ids[i]
         points = backproject(depth, intr, torch.from_numpy(mask))
         if points.shape[0] == 0:
             continue

@@ -16,9 +16,7 @@ import torch
 
 from catpose.errors import CatposeError, InputError, MissingFileError
 from catpose.geometry import Intrinsics, backproject
-from catpose.io.exr import read_depth_exr
-from catpose.io.images import read_depth_png
-from catpose.io.nocs import read_gt
+from catpose.io.nocs import read_frame_depth, read_gt, read_nocs_mask
 from catpose.shapes import template
 
 __all__ = ["GroundTruth", "GroundTruthAccessError", "ObjectCropDataset"]
@@ -91,14 +89,12 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             raise MissingFileError(
                 self.root, "no *_gt.json frames (is this a catpose synth folder?)"
             )
-        from PIL import Image
-
         self.skipped = 0
         for path in frames:
             gt = read_gt(path)
             name = path.name[: -len("_gt.json")]
-            mask = np.asarray(Image.open(self.root / f"{name}_mask.png"))
-            valid = self._depth(name) > 0
+            mask = read_nocs_mask(self.root / f"{name}_mask.png")
+            valid = read_frame_depth(self.root, name) > 0
             for inst in gt["instances"]:
                 if int(((mask == inst["instance_id"]) & valid).sum()) >= self.min_pixels:
                     self._items.append((name, gt["intrinsics"], inst))
@@ -108,22 +104,12 @@ class ObjectCropDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self._items)
 
-    def _depth(self, name: str) -> np.ndarray:
-        exr = self.root / f"{name}_depth.exr"
-        return (
-            read_depth_exr(exr)
-            if exr.is_file()
-            else read_depth_png(self.root / f"{name}_depth.png")
-        )
-
     def __getitem__(self, index: int) -> dict:
-        from PIL import Image
-
         name, intr_dict, inst = self._items[index]
         intrinsics = Intrinsics(**intr_dict)
-        depth = torch.from_numpy(self._depth(name))
+        depth = torch.from_numpy(read_frame_depth(self.root, name))
         mask = torch.from_numpy(
-            np.asarray(Image.open(self.root / f"{name}_mask.png")) == inst["instance_id"]
+            read_nocs_mask(self.root / f"{name}_mask.png") == inst["instance_id"]
         )
         points = backproject(depth, intrinsics, mask)
         if points.shape[0] < self.min_pixels:

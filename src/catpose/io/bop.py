@@ -6,16 +6,16 @@ give millimetres; returned in metres. Rotations are row-major 3x3, OpenCV frame.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from catpose.errors import CorruptFileError, MissingFileError
+from catpose.errors import CorruptFileError
 from catpose.geometry import Intrinsics
-from catpose.io.images import read_depth_png
+from catpose.io.images import read_depth_png, read_png
+from catpose.io.jsonfile import read_json
 
 __all__ = ["BopObject", "BopFrame", "read_bop_scene", "read_bop_depth", "read_bop_mask"]
 
@@ -39,22 +39,13 @@ class BopFrame:
     objects: list[BopObject]
 
 
-def _json(path: Path):
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(path, f"not valid JSON ({exc})") from exc
-
-
 def read_bop_scene(
     scene_dir: str | os.PathLike, width: int = 640, height: int = 480
 ) -> list[BopFrame]:
     """All frames of a BOP scene folder, sorted by image id."""
     scene_dir = Path(scene_dir)
-    cameras = _json(scene_dir / "scene_camera.json")
-    truths = _json(scene_dir / "scene_gt.json")
+    cameras = read_json(scene_dir / "scene_camera.json")
+    truths = read_json(scene_dir / "scene_gt.json")
     frames = []
     for key in sorted(cameras, key=int):
         cam = cameras[key]
@@ -82,13 +73,6 @@ def read_bop_depth(scene_dir: str | os.PathLike, frame: BopFrame) -> np.ndarray:
 
 def read_bop_mask(scene_dir: str | os.PathLike, frame: BopFrame, obj: BopObject) -> np.ndarray:
     """The visible mask of one object (``mask_visib/NNNNNN_KKKKKK.png``) as bool."""
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(scene_dir) / "mask_visib" / f"{frame.image_id:06d}_{obj.index:06d}.png"
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        with Image.open(path) as img:
-            return np.asarray(img) > 0
-    except (UnidentifiedImageError, OSError) as exc:
-        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
+    return (
+        read_png(Path(scene_dir) / "mask_visib" / f"{frame.image_id:06d}_{obj.index:06d}.png") > 0
+    )

@@ -10,7 +10,7 @@ import numpy as np
 from catpose.errors import CorruptFileError, InputError, MissingFileError
 from catpose.io.atomic import atomic_path
 
-__all__ = ["write_depth_png", "read_depth_png", "write_depth_preview", "write_png"]
+__all__ = ["write_depth_png", "read_depth_png", "write_depth_preview", "write_png", "read_png"]
 
 _MAX_MM = np.iinfo(np.uint16).max
 
@@ -25,6 +25,20 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     with atomic_path(path) as tmp:
         Image.fromarray(image).save(tmp, format="PNG")
     return Path(path)
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """The pixel array of an image file, with catpose errors naming the path."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
 
 
 def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray) -> Path:
@@ -51,16 +65,7 @@ def read_depth_png(path: str | os.PathLike, depth_scale_mm: float = 1.0) -> np.n
         path: The PNG file.
         depth_scale_mm: Millimetres per PNG unit (BOP's ``depth_scale``; 1 for NOCS).
     """
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        with Image.open(path) as img:
-            array = np.asarray(img)
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
+    array = read_png(path)
     if array.ndim != 2 or array.dtype not in (np.uint16, np.int32, np.uint8):
         raise CorruptFileError(
             path, f"not a single-channel 16-bit depth PNG (shape {array.shape}, {array.dtype})"

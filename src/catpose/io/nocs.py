@@ -18,8 +18,9 @@ import numpy as np
 
 from catpose.errors import CorruptFileError, MissingFileError
 from catpose.io.atomic import atomic_write_text
-from catpose.io.exr import write_depth_exr
-from catpose.io.images import write_depth_png, write_png
+from catpose.io.exr import read_depth_exr, write_depth_exr
+from catpose.io.images import read_png, write_depth_png, write_png
+from catpose.io.jsonfile import read_json
 
 __all__ = [
     "write_frame",
@@ -49,17 +50,10 @@ def decode_coord(rgb: np.ndarray) -> np.ndarray:
 
 def read_coord_png(path: str | os.PathLike) -> np.ndarray:
     """Read a ``coord.png`` into ``(H, W, 3)`` NOCS coordinates in [0, 1]."""
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        with Image.open(path) as img:
-            rgb = np.asarray(img.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
-    return decode_coord(rgb)
+    rgb = read_png(path)
+    if rgb.ndim != 3 or rgb.shape[2] < 3:
+        raise CorruptFileError(path, f"a NOCS coord map is an RGB image, got shape {rgb.shape}")
+    return decode_coord(rgb[..., :3])
 
 
 def write_frame(
@@ -87,13 +81,17 @@ def frame_complete(folder: Path, name: str) -> bool:
 
 def read_gt(path: str | os.PathLike) -> dict[str, Any]:
     """Read an ``NNNN_gt.json``."""
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(path, f"not valid JSON ({exc})") from exc
+    return read_json(path)
+
+
+def read_frame_depth(folder: Path, name: str) -> np.ndarray:
+    """A frame's depth in metres: the float EXR when present, else the 16-bit PNG."""
+    exr = Path(folder) / f"{name}_depth.exr"
+    return (
+        read_depth_exr(exr)
+        if exr.is_file()
+        else read_nocs_depth(Path(folder) / f"{name}_depth.png")
+    )
 
 
 # ---------------------------------------------------------------- reading real NOCS data
@@ -106,16 +104,7 @@ def read_nocs_depth(path: str | os.PathLike) -> np.ndarray:
     CAMERA25 stores ``depth = G * 256 + R`` (the NOCS code reads the BGR array as
     ``[:, :, 1] * 256 + [:, :, 2]``), with 32001 meaning "no depth".
     """
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        with Image.open(path) as img:
-            array = np.asarray(img)
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
+    array = read_png(path)
     if array.ndim == 3 and array.shape[2] >= 3:
         rgb = array[..., :3].astype(np.uint32)
         mm = rgb[..., 1] * 256 + rgb[..., 0]
@@ -130,16 +119,7 @@ def read_nocs_depth(path: str | os.PathLike) -> np.ndarray:
 def read_nocs_mask(path: str | os.PathLike) -> np.ndarray:
     """A NOCS mask (uint8, 255 = background, instances 1-based); 3-channel masks use the
     channel the NOCS code reads (the third of its BGR array: red)."""
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(path)
-    try:
-        with Image.open(path) as img:
-            array = np.asarray(img)
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
+    array = read_png(path)
     if array.ndim == 3:
         array = array[..., 0]
     return array.astype(np.uint8)
