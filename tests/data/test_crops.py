@@ -1,5 +1,7 @@
 """Object-crop dataset: points on the instance, guarded ground truth, determinism."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -63,5 +65,104 @@ def test_missing_folder_is_a_clear_error(tmp_path):
 
     with pytest.raises(MissingFileError):
         ObjectCropDataset(tmp_path / "none")
-    with pytest.raises(MissingFileError, match="gt.json"):
+    with pytest.raises(MissingFileError, match="meta.txt"):
         ObjectCropDataset(tmp_path)
+
+
+def _as_nocs_real275(synth_dir, out):
+    """Rewrite a catpose synth folder in the REAL275 layout: ``scene_1/NNNN_*`` frames with
+    a painted distractor (class 0), and ``gts/results_real_test_scene_1_NNNN.pkl`` pickles
+    whose rows are in a different order from the mask's instances, with an extra row."""
+    import json
+    import pickle
+    import shutil
+
+    from catpose.io.images import read_png, write_png
+    from catpose.io.nocs import instance_bbox
+
+    scene, gts = out / "Real" / "test" / "scene_1", out / "gts" / "real_test"
+    scene.mkdir(parents=True)
+    gts.mkdir(parents=True)
+    for path in sorted(synth_dir.glob("*_gt.json")):
+        name = path.name[: -len("_gt.json")]
+        gt = json.loads(path.read_text())
+        shutil.copy(synth_dir / f"{name}_depth.png", scene / f"{name}_depth.png")
+        mask = read_png(synth_dir / f"{name}_mask.png").copy()
+        mask[:3, :3] = 9  # a distractor, listed with class 0
+        write_png(scene / f"{name}_mask.png", np.stack([mask] * 3, axis=-1))  # 3-channel like REAL
+        lines = [
+            f"{i['instance_id']} {i['class_id']} {Path(i['mesh']).stem}" for i in gt["instances"]
+        ]
+        (scene / f"{name}_meta.txt").write_text("\n".join(["9 0 distractor", *lines]) + "\n")
+        present = [i for i in gt["instances"] if (mask == i["instance_id"]).any()]
+        rows = present[::-1]  # not the mask's order
+        srts = [np.array(i["sRT"]) for i in rows]
+        scales = [np.cbrt(np.linalg.det(m[:3, :3])) for m in srts]
+        record = {
+            "gt_class_ids": np.array([i["class_id"] for i in rows] + [1]),
+            "gt_bboxes": np.array(
+                [instance_bbox(mask == i["instance_id"]) for i in rows] + [[0, 0, 2, 2]]
+            ),
+            "gt_RTs": np.array(srts + [np.eye(4)]),
+            "gt_scales": np.array(
+                [np.array(i["size"]) / s for i, s in zip(rows, scales, strict=True)] + [np.ones(3)]
+            ),
+            "gt_handle_visibility": np.array([int(i["handle_visible"]) for i in rows] + [1]),
+        }
+        with open(gts / f"results_real_test_scene_1_{name}.pkl", "wb") as handle:
+            pickle.dump(record, handle)
+    return out
+
+
+def test_reads_the_nocs_real275_layout_with_pickled_ground_truth(dataset_dir, tmp_path):
+    import json
+
+    from catpose.geometry import Intrinsics
+
+    root = _as_nocs_real275(dataset_dir, tmp_path)
+    intr = Intrinsics(**json.loads(next(dataset_dir.glob("*_gt.json")).read_text())["intrinsics"])
+    data = ObjectCropDataset(
+        root / "Real" / "test",
+        num_points=256,
+        ground_truth=True,
+        intrinsics=intr,
+        gts_root=root / "gts" / "real_test",
+        models_root=dataset_dir / "meshes",
+    )
+    reference = ObjectCropDataset(dataset_dir, num_points=256)
+    assert data.layout == "nocs" and len(data) == len(reference)
+    assert {d["category"] for d in data} <= {"bottle", "bowl", "camera", "can", "laptop", "mug"}
+    for i in range(len(data)):
+        item = data[i]
+        assert item["instance_id"] != 9  # the class-0 distractor is left out
+        truth = item["ground_truth"]
+        mesh = load_mesh(truth.mesh).to_trimesh()
+        obj = Similarity.from_matrix(truth.sRT).inverse().apply(item["points"].double()).numpy()
+        _, distance, _ = trimesh.proximity.closest_point(mesh, obj)
+        assert np.percentile(distance, 95) < 0.02  # wrong row -> another object entirely
+        extents = torch.tensor(mesh.extents) * Similarity.from_matrix(truth.sRT).scale
+        assert torch.allclose(truth.size, extents.reshape(-1), rtol=0.02)
+
+
+def test_nocs_training_view_needs_no_ground_truth_and_checks_the_camera(dataset_dir, tmp_path):
+    from catpose.errors import InputError
+
+    root = _as_nocs_real275(dataset_dir, tmp_path)
+    for pickle_file in (root / "gts").rglob("*.pkl"):
+        pickle_file.unlink()  # the training path must not need them
+    with pytest.raises(InputError, match="intrinsics describe a 480x640"):
+        ObjectCropDataset(root / "Real" / "test")  # REAL275 camera on 128x96 frames
+    with pytest.raises(InputError, match="gts_root"):
+        ObjectCropDataset(root / "Real" / "test", ground_truth=True, intrinsics=_intr(dataset_dir))
+    train = ObjectCropDataset(root / "Real" / "test", num_points=32, intrinsics=_intr(dataset_dir))
+    assert len(train) > 0 and train[0]["frame"].startswith("scene_1/")
+    with pytest.raises(GroundTruthAccessError):
+        _ = train[0]["ground_truth"].sRT
+
+
+def _intr(synth_dir):
+    import json
+
+    from catpose.geometry import Intrinsics
+
+    return Intrinsics(**json.loads(next(synth_dir.glob("*_gt.json")).read_text())["intrinsics"])

@@ -81,3 +81,29 @@ def test_ground_truth_pickles_load_but_code_does_not_run(tmp_path):
     (tmp_path / "junk.pkl").write_bytes(b"\x80\x04junk")
     with pytest.raises(CorruptFileError):
         load_nocs_pickle(tmp_path / "junk.pkl")
+
+
+def test_instance_bbox_and_ground_truth_matching_by_hand():
+    from catpose.errors import CorruptFileError
+    from catpose.io.nocs import instance_bbox, match_nocs_ground_truth
+
+    mask = np.zeros((6, 8), bool)
+    mask[1:3, 2:7] = True  # rows 1-2, columns 2-6
+    assert instance_bbox(mask).tolist() == [1, 2, 3, 7]  # y2, x2 exclusive
+    gt = {
+        "gt_class_ids": np.array([6, 1, 1]),
+        "gt_bboxes": np.array([[1, 2, 3, 7], [10, 10, 20, 20], [12, 9, 22, 19]]),
+        "gt_RTs": np.zeros((3, 4, 4)),
+        "gt_scales": np.ones((3, 3)),
+    }
+    # class decides first; then the first row whose box is within 5 px in total (4 here)
+    assert match_nocs_ground_truth([1, 6], [[11, 10, 21, 21], [1, 2, 3, 7]], gt) == [1, 0]
+    assert match_nocs_ground_truth([1], [[13, 9, 22, 19]], gt) == [
+        2
+    ]  # 7 px from row 1, 1 px from row 2
+    with pytest.raises(CorruptFileError, match="no ground-truth row of class 1"):
+        match_nocs_ground_truth([1], [[30, 30, 40, 40]], gt)
+    with pytest.raises(CorruptFileError, match="two instances"):
+        match_nocs_ground_truth([6, 6], [[1, 2, 3, 7], [1, 2, 3, 8]], gt)
+    with pytest.raises(CorruptFileError, match="gt_RTs"):
+        match_nocs_ground_truth([1], [[1, 2, 3, 7]], {"gt_class_ids": [1], "gt_bboxes": [[0] * 4]})

@@ -1,5 +1,9 @@
 """Object crops as a torch Dataset: observed points, category, template, coarse cloud.
 
+Two layouts are read: a ``catpose synth`` folder (``NNNN_gt.json`` per frame) and the
+NOCS layout of REAL275 / CAMERA25 (``[scene_*/]NNNN_{depth,mask,meta}`` files; labels,
+when asked for, from the per-image pickles of ``gts/``).
+
 Ground truth travels in a separate :class:`GroundTruth` field. A dataset built for
 training (``ground_truth=False``, the default) fills it with a guard that raises
 :class:`catpose.errors.GroundTruthAccessError` when touched, so no pose label can
@@ -8,16 +12,25 @@ reach the self-supervised training path unnoticed.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from catpose.errors import CatposeError, InputError, MissingFileError
+from catpose.errors import CatposeError, CorruptFileError, InputError, MissingFileError
 from catpose.geometry import Intrinsics, backproject
-from catpose.io.nocs import read_frame_depth, read_gt, read_nocs_mask
-from catpose.shapes import template
+from catpose.io.nocs import (
+    instance_bbox,
+    load_nocs_pickle,
+    match_nocs_ground_truth,
+    read_frame_depth,
+    read_gt,
+    read_nocs_mask,
+    read_nocs_meta,
+)
+from catpose.shapes import category_info, template
 
 __all__ = ["GroundTruth", "GroundTruthAccessError", "ObjectCropDataset"]
 
@@ -51,21 +64,48 @@ class _Guard:
         return "<ground truth withheld>"
 
 
+@dataclass(frozen=True)
+class _Instance:
+    folder: Path
+    name: str
+    intrinsics: Intrinsics
+    instance_id: int
+    class_id: int
+    category: str
+    model_key: str  # names the coarse cloud, ``coarse/<model_key>.ply``
+    truth: Callable[[], GroundTruth]
+
+
 class ObjectCropDataset(torch.utils.data.Dataset):
-    """One item per (frame, instance) of a ``catpose synth`` folder.
+    """One item per (frame, instance) of a ``catpose synth`` folder or a NOCS folder.
 
     Args:
-        root: The dataset folder.
+        root: The dataset folder: a ``catpose synth`` output, or a NOCS split (e.g.
+            ``Real/test`` with ``scene_*/`` folders, or one scene folder).
         num_points: Observed points per item (sampled with replacement when fewer).
         min_pixels: Instances with fewer valid masked pixels in a frame are skipped
             (counted in ``skipped``).
         ground_truth: Whether items carry their labels (evaluation) or a guard (training).
         seed: Base seed of the point sampling (item ``i`` uses ``seed + i``).
+        layout: ``"auto"`` (``catpose`` when ``root`` holds ``*_gt.json`` frames, else
+            ``nocs``), ``"catpose"`` or ``"nocs"``.
+        intrinsics: NOCS layout only: the camera (default: NOCS-CAMERA25 when the meta
+            files have the CAMERA form ``inst cls synset model``, else NOCS-REAL275).
+        gts_root: NOCS layout with ``ground_truth=True``: the folder of the per-image
+            ground-truth pickles (``gts/real_test`` or ``gts/val``), named
+            ``results_*_<scene>_<image>.pkl``.
+        models_root: NOCS layout: the folder of the instance meshes (``obj_models/
+            real_test``); ``GroundTruth.mesh`` then names ``<model_id>.obj`` in it.
 
     Items are dicts: ``points`` (N, 3) float32 camera frame, ``category``, ``class_id``,
     ``template_vertices`` / ``template_faces``, ``coarse`` ((M, 3) float32 object-frame
-    coarse cloud, or None when ``coarse-pc`` has not run), ``intrinsics``, ``frame``,
-    ``instance_id`` and ``ground_truth``.
+    coarse cloud from ``root/coarse/<model>.ply``, or None when ``coarse-pc`` has not
+    run), ``intrinsics``, ``frame``, ``instance_id`` and ``ground_truth``.
+
+    NOCS meta rows with class id 0 (distractors) and instances absent from the mask are
+    left out, as in the NOCS evaluation. The ground-truth pickles hold no instance ids;
+    their rows are matched to the mask's instances by class and box
+    (:func:`catpose.io.nocs.match_nocs_ground_truth`).
     """
 
     def __init__(
@@ -75,54 +115,170 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         min_pixels: int = 32,
         ground_truth: bool = False,
         seed: int = 0,
+        layout: str = "auto",
+        intrinsics: Intrinsics | None = None,
+        gts_root: str | Path | None = None,
+        models_root: str | Path | None = None,
     ):
         self.root = Path(root)
         if not self.root.is_dir():
             raise MissingFileError(self.root)
         if num_points < 1 or min_pixels < 1:
             raise InputError("num_points and min_pixels must be at least 1")
+        if layout not in ("auto", "catpose", "nocs"):
+            raise InputError(f"layout must be auto, catpose or nocs, got {layout!r}")
         self.num_points, self.min_pixels = int(num_points), int(min_pixels)
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
-        self._items: list[tuple[str, dict, dict]] = []
+        self.skipped = 0
+        if layout == "auto":
+            layout = "catpose" if any(self.root.glob("*_gt.json")) else "nocs"
+        self.layout = layout
+        if layout == "catpose":
+            self._items = self._index_catpose()
+        else:
+            self._items = self._index_nocs(
+                intrinsics,
+                None if gts_root is None else Path(gts_root),
+                None if models_root is None else Path(models_root),
+            )
+
+    # ------------------------------------------------------------------ indexing
+    def _valid_pixels(self, folder: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+        mask = read_nocs_mask(folder / f"{name}_mask.png")
+        valid = read_frame_depth(folder, name) > 0
+        if mask.shape != valid.shape:
+            raise CorruptFileError(
+                folder / f"{name}_mask.png",
+                f"mask is {mask.shape[1]}x{mask.shape[0]} but the depth is "
+                f"{valid.shape[1]}x{valid.shape[0]}",
+            )
+        return mask, valid
+
+    def _index_catpose(self) -> list[_Instance]:
         frames = sorted(self.root.glob("*_gt.json"))
         if not frames:
             raise MissingFileError(
                 self.root, "no *_gt.json frames (is this a catpose synth folder?)"
             )
-        self.skipped = 0
+        items = []
         for path in frames:
             gt = read_gt(path)
             name = path.name[: -len("_gt.json")]
-            mask = read_nocs_mask(self.root / f"{name}_mask.png")
-            valid = read_frame_depth(self.root, name) > 0
+            mask, valid = self._valid_pixels(self.root, name)
+            intrinsics = Intrinsics(**gt["intrinsics"])
             for inst in gt["instances"]:
-                if int(((mask == inst["instance_id"]) & valid).sum()) >= self.min_pixels:
-                    self._items.append((name, gt["intrinsics"], inst))
-                else:  # (almost) hidden in this view
-                    self.skipped += 1
+                if int(((mask == inst["instance_id"]) & valid).sum()) < self.min_pixels:
+                    self.skipped += 1  # (almost) hidden in this view
+                    continue
+                items.append(
+                    _Instance(
+                        self.root,
+                        name,
+                        intrinsics,
+                        int(inst["instance_id"]),
+                        int(inst["class_id"]),
+                        inst["category"],
+                        Path(inst["mesh"]).stem,
+                        lambda inst=inst: GroundTruth(
+                            torch.tensor(inst["sRT"], dtype=torch.float64),
+                            torch.tensor(inst["size"], dtype=torch.float64),
+                            bool(inst["handle_visible"]),
+                            inst["mesh"],
+                        ),
+                    )
+                )
+        return items
 
+    def _index_nocs(
+        self, intrinsics: Intrinsics | None, gts_root: Path | None, models_root: Path | None
+    ) -> list[_Instance]:
+        metas = sorted(self.root.glob("*_meta.txt")) + sorted(self.root.glob("*/*_meta.txt"))
+        if not metas:
+            raise MissingFileError(
+                self.root, "no *_gt.json (catpose) or *_meta.txt (NOCS) frames in the folder"
+            )
+        if self.ground_truth and gts_root is None:
+            raise InputError("ground_truth=True on a NOCS folder needs gts_root (gts/real_test)")
+        if gts_root is not None and not gts_root.is_dir():
+            raise MissingFileError(gts_root)
+        if intrinsics is None:
+            camera = len(metas[0].read_text().split("\n", 1)[0].split()) == 4
+            intrinsics = Intrinsics.nocs_camera() if camera else Intrinsics.nocs_real()
+        items = []
+        for meta_path in metas:
+            folder, name = meta_path.parent, meta_path.name[: -len("_meta.txt")]
+            mask, valid = self._valid_pixels(folder, name)
+            intrinsics.check_image(torch.from_numpy(valid), f"{folder / name}_depth.png")
+            present = set(np.unique(mask).tolist()) - {255}
+            rows = [
+                (inst, cls, model)
+                for inst, cls, model in read_nocs_meta(meta_path)
+                if cls != 0 and inst in present
+            ]
+            for _, cls, _ in rows:
+                category_info(cls)  # an unknown class id is a corrupt meta file
+            truths: list[Callable[[], GroundTruth]] = [_no_truth] * len(rows)
+            if self.ground_truth:
+                truths = self._nocs_truths(folder, name, mask, rows, gts_root, models_root)
+            for (inst, cls, model), truth in zip(rows, truths, strict=True):
+                if int(((mask == inst) & valid).sum()) < self.min_pixels:
+                    self.skipped += 1
+                    continue
+                items.append(
+                    _Instance(
+                        folder, name, intrinsics, inst, cls, category_info(cls).name, model, truth
+                    )
+                )
+        return items
+
+    @staticmethod
+    def _nocs_truths(folder, name, mask, rows, gts_root, models_root):
+        candidates = sorted(gts_root.glob(f"results_*_{folder.name}_{name}.pkl"))
+        if not candidates:
+            raise MissingFileError(
+                gts_root / f"results_real_test_{folder.name}_{name}.pkl",
+                "no NOCS ground-truth pickle for this frame",
+            )
+        gt = load_nocs_pickle(candidates[0])
+        matched = match_nocs_ground_truth(
+            [cls for _, cls, _ in rows],
+            [instance_bbox(mask == inst) for inst, _, _ in rows],
+            gt,
+            candidates[0],
+        )
+        handles = np.asarray(gt.get("gt_handle_visibility", np.ones(len(gt["gt_class_ids"]))))
+        truths = []
+        for (_, _, model), row in zip(rows, matched, strict=True):
+            srt = torch.as_tensor(np.asarray(gt["gt_RTs"][row], dtype=np.float64))
+            scale = float(np.cbrt(np.linalg.det(srt[:3, :3].numpy())))
+            size = scale * torch.as_tensor(np.asarray(gt["gt_scales"][row], dtype=np.float64))
+            mesh = str(models_root / f"{model}.obj") if models_root is not None else model
+            truth = GroundTruth(srt, size, bool(handles.reshape(-1)[row]), mesh)
+            truths.append(lambda truth=truth: truth)
+        return truths
+
+    # ------------------------------------------------------------------ items
     def __len__(self) -> int:
         return len(self._items)
 
     def __getitem__(self, index: int) -> dict:
-        name, intr_dict, inst = self._items[index]
-        intrinsics = Intrinsics(**intr_dict)
-        depth = torch.from_numpy(read_frame_depth(self.root, name))
+        item = self._items[index]
+        depth = torch.from_numpy(read_frame_depth(item.folder, item.name))
         mask = torch.from_numpy(
-            read_nocs_mask(self.root / f"{name}_mask.png") == inst["instance_id"]
+            read_nocs_mask(item.folder / f"{item.name}_mask.png") == item.instance_id
         )
-        points = backproject(depth, intrinsics, mask)
+        points = backproject(depth, item.intrinsics, mask)
         if points.shape[0] < self.min_pixels:
             raise InputError(
-                f"{name} instance {inst['instance_id']}: {points.shape[0]} valid pixels, fewer than "
-                f"min_pixels={self.min_pixels}"
+                f"{item.name} instance {item.instance_id}: {points.shape[0]} valid pixels, "
+                f"fewer than min_pixels={self.min_pixels}"
             )
         rng = np.random.default_rng(self.seed + index)
         choice = rng.choice(
             points.shape[0], self.num_points, replace=points.shape[0] < self.num_points
         )
-        mesh = template(inst["category"])
-        coarse_path = self.root / "coarse" / f"{Path(inst['mesh']).stem}.ply"
+        mesh = template(item.category)
+        coarse_path = self.root / "coarse" / f"{item.model_key}.ply"
         coarse = None
         if coarse_path.is_file():
             import trimesh
@@ -130,25 +286,19 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             coarse = torch.as_tensor(
                 np.asarray(trimesh.load(coarse_path).vertices), dtype=torch.float32
             )
-        truth = (
-            GroundTruth(
-                torch.tensor(inst["sRT"], dtype=torch.float64),
-                torch.tensor(inst["size"], dtype=torch.float64),
-                bool(inst["handle_visible"]),
-                inst["mesh"],
-            )
-            if self.ground_truth
-            else _Guard()
-        )
         return {
             "points": points[torch.from_numpy(choice)].float(),
-            "category": inst["category"],
-            "class_id": int(inst["class_id"]),
+            "category": item.category,
+            "class_id": item.class_id,
             "template_vertices": mesh.vertices,
             "template_faces": mesh.faces,
             "coarse": coarse,
-            "intrinsics": intrinsics,
-            "frame": name,
-            "instance_id": int(inst["instance_id"]),
-            "ground_truth": truth,
+            "intrinsics": item.intrinsics,
+            "frame": item.name if item.folder == self.root else f"{item.folder.name}/{item.name}",
+            "instance_id": item.instance_id,
+            "ground_truth": item.truth() if self.ground_truth else _Guard(),
         }
+
+
+def _no_truth() -> GroundTruth:
+    raise GroundTruthAccessError("this dataset was built without ground truth")

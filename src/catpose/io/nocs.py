@@ -211,4 +211,76 @@ def load_nocs_pickle(path: str | os.PathLike) -> dict[str, Any]:
     return data
 
 
-__all__ += ["read_nocs_depth", "read_nocs_mask", "read_nocs_meta", "load_nocs_pickle"]
+def instance_bbox(mask: np.ndarray) -> np.ndarray:
+    """The NOCS box of a boolean mask: ``[y1, x1, y2, x2]`` with ``y2``/``x2`` exclusive
+    (as the NOCS ground-truth pickles' ``gt_bboxes``)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        raise ValueError("empty mask has no bounding box")
+    return np.array([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1], dtype=np.int64)
+
+
+NOCS_BBOX_TOLERANCE = 5  # px, summed over the four box coordinates (object-deformnet's rule)
+
+
+def match_nocs_ground_truth(
+    class_ids: list[int],
+    bboxes: list[np.ndarray],
+    gt: dict[str, Any],
+    path: str | os.PathLike = "<pickle>",
+) -> list[int]:
+    """Map each mask instance to its row of a NOCS ground-truth pickle.
+
+    The pickles do not store instance ids: their rows (``gt_class_ids``, ``gt_bboxes``,
+    ``gt_RTs``, ``gt_scales``, ``gt_handle_visibility``) are matched to the instances of
+    the mask by class id and by box, the first row of the same class whose ``[y1, x1,
+    y2, x2]`` differs by at most 5 px in total (the rule object-deformnet uses to
+    annotate REAL275 test).
+
+    Args:
+        class_ids: The class id of every instance (distractors already removed).
+        bboxes: Their boxes from :func:`instance_bbox`.
+        gt: The loaded pickle.
+        path: Named in errors.
+
+    Returns:
+        The pickle row of every instance.
+
+    Raises:
+        CorruptFileError: a key is missing, an instance has no row, or two share one.
+    """
+    for key in ("gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales"):
+        if key not in gt:
+            raise CorruptFileError(path, f"NOCS ground truth lacks {key!r}")
+    gt_classes = np.asarray(gt["gt_class_ids"]).reshape(-1)
+    gt_boxes = np.asarray(gt["gt_bboxes"]).reshape(-1, 4)
+    rows: list[int] = []
+    for cls, box in zip(class_ids, bboxes, strict=True):
+        match = next(
+            (
+                j
+                for j in range(len(gt_classes))
+                if int(gt_classes[j]) == int(cls)
+                and np.abs(np.asarray(box) - gt_boxes[j]).sum() <= NOCS_BBOX_TOLERANCE
+            ),
+            -1,
+        )
+        if match < 0:
+            raise CorruptFileError(
+                path, f"no ground-truth row of class {cls} matches the box {list(map(int, box))}"
+            )
+        if match in rows:
+            raise CorruptFileError(path, f"two instances match ground-truth row {match}")
+        rows.append(match)
+    return rows
+
+
+__all__ += [
+    "read_nocs_depth",
+    "read_nocs_mask",
+    "read_nocs_meta",
+    "load_nocs_pickle",
+    "instance_bbox",
+    "match_nocs_ground_truth",
+]
