@@ -1,0 +1,64 @@
+"""DeformNet: invariance to the observation's shift and scale, gradients, batching."""
+
+import torch
+
+from catpose.models import DeformNet, DeformNetConfig
+from catpose.shapes import template
+
+SMALL = DeformNetConfig(
+    channels=(16, 16, 32, 32, 64), neighbours=8, observed_points=256, head=(64,)
+)
+
+
+def _inputs(batch=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    vertices = template("mug").vertices.float()[None].expand(batch, -1, -1).contiguous()
+    observed = torch.rand(batch, 256, 3, generator=g) * torch.tensor([0.08, 0.1, 0.09]) + 0.5
+    return vertices, observed
+
+
+def test_offsets_unchanged_when_the_observation_is_shifted_and_scaled():
+    torch.manual_seed(0)
+    net = DeformNet().eval()  # the default architecture
+    vertices, observed = _inputs(2)
+    observed = torch.cat([observed, observed], dim=1)[:, :1024]
+    with torch.no_grad():
+        base = net(vertices, observed)
+        moved = net(vertices, observed * 7.5 + torch.tensor([1.0, -0.4, 2.0]))
+    assert base.shape == vertices.shape
+    assert (base - moved).abs().max() < 1e-4
+    with torch.no_grad():  # but it does look at the observation
+        other = net(vertices, torch.rand_like(observed))
+    assert (base - other).abs().max() > 1e-4
+
+
+def test_every_parameter_receives_gradient():
+    torch.manual_seed(1)
+    net = DeformNet(SMALL)
+    vertices, observed = _inputs(2)
+    net(vertices, observed).square().sum().backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
+    assert not missing
+
+
+def test_batch_of_one_matches_batch_rows_and_is_deterministic():
+    torch.manual_seed(2)
+    net = DeformNet(SMALL).eval()
+    vertices, observed = _inputs(3, seed=4)
+    with torch.no_grad():
+        batched = net(vertices, observed)
+        single = net(vertices[1:2], observed[1:2])
+    assert single.shape == (1, vertices.shape[1], 3)
+    assert torch.allclose(batched[1:2], single, atol=1e-5)
+    torch.manual_seed(2)
+    again = DeformNet(SMALL).eval()
+    with torch.no_grad():
+        assert torch.equal(again(vertices, observed), batched)
+
+
+def test_ms_ablation_drops_the_cross_attention():
+    torch.manual_seed(3)
+    ablated = DeformNet(DeformNetConfig(**{**SMALL.__dict__, "multiscale": False}))
+    assert len(ablated.enhance) == 0 and len(DeformNet(SMALL).enhance) == 5
+    vertices, observed = _inputs(1)
+    assert ablated(vertices, observed).shape == vertices.shape
