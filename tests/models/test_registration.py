@@ -167,3 +167,25 @@ def test_degenerate_groups_cannot_win():
     assert torch.isinf(fit.group_losses).all() and not fit.valid.any()
     fit = fit_groups(good, s * good @ rotation.T + t, weights, groups=3, group_size=8, generator=g)
     assert fit.valid.all() and torch.allclose(fit.similarity.rotation[0], rotation)
+
+
+def test_bidirectional_one_to_one_matching_by_hand():
+    # mesh points a, b are both nearest to observed 0 (a hub); observed 1 is nearest to b
+    mesh = torch.tensor([[[1.0, 0.0], [0.8, 0.6]]], dtype=torch.float64)
+    observed = torch.tensor([[[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]], dtype=torch.float64)
+    d = 1.0 - mesh[0] @ observed[0].T  # (2, 3) cosine distances
+    plain = match_features(mesh, observed, k=2)
+    assert plain.observed_indices.tolist() == [[0, 0]]  # both pairs on the hub
+    distinct = match_features(mesh, observed, k=2, one_to_one=True)
+    assert sorted(distinct.observed_indices[0].tolist()) == [0, 0]  # only one target exists
+    both = match_features(mesh, observed, k=3, bidirectional=True, one_to_one=True)
+    pairs = list(zip(both.mesh_indices[0].tolist(), both.observed_indices[0].tolist(), strict=True))
+    # mesh side (2 pairs): a->0 (w 1), b->0 (w 1 - d[1,0]/d[1,1]); observed side (1 pair): the
+    # best of 0->a, 1->b, 2->b by ratio over the mesh points
+    side = {0: 1 - d[0, 0] / d[1, 0], 1: 1 - d[1, 1] / d[0, 1], 2: 1 - d[1, 2] / d[0, 2]}
+    best = max(side, key=lambda j: float(side[j]))
+    expected = sorted([(0, 0), (1, 0), (int(d[:, best].argmin()), best)])
+    assert sorted(pairs) == expected
+    assert torch.all(both.weights[0, :-1] >= both.weights[0, 1:])  # sorted by weight
+    with pytest.raises(ValueError, match="K must be"):
+        match_features(mesh, observed, k=6, bidirectional=True)

@@ -96,6 +96,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             ``results_*_<scene>_<image>.pkl``.
         models_root: NOCS layout: the folder of the instance meshes (``obj_models/
             real_test``); ``GroundTruth.mesh`` then names ``<model_id>.obj`` in it.
+        coarse_points: Coarse clouds larger than this are subsampled to it (seeded per item).
 
     Items are dicts: ``points`` (N, 3) float32 camera frame, ``category``, ``class_id``,
     ``template_vertices`` / ``template_faces``, ``coarse`` ((M, 3) float32 object-frame
@@ -119,6 +120,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         intrinsics: Intrinsics | None = None,
         gts_root: str | Path | None = None,
         models_root: str | Path | None = None,
+        coarse_points: int = 4096,
     ):
         self.root = Path(root)
         if not self.root.is_dir():
@@ -129,7 +131,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             raise InputError(f"layout must be auto, catpose or nocs, got {layout!r}")
         self.num_points, self.min_pixels = int(num_points), int(min_pixels)
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
+        self.coarse_points = int(coarse_points)
         self.skipped = 0
+        self._coarse_cache: dict[str, torch.Tensor] = {}
         if layout == "auto":
             layout = "catpose" if any(self.root.glob("*_gt.json")) else "nocs"
         self.layout = layout
@@ -258,6 +262,19 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         return truths
 
     # ------------------------------------------------------------------ items
+    @property
+    def categories(self) -> list[str]:
+        """The category of every item (no file is read)."""
+        return [item.category for item in self._items]
+
+    @property
+    def scenes(self) -> list[str]:
+        """The scene of every item: what a held-out split keeps together (a catpose
+        scene's views share their instances; a NOCS scene is its folder)."""
+        if self.layout == "nocs":
+            return [item.folder.name for item in self._items]
+        return [item.model_key.split("_obj")[0] for item in self._items]
+
     def __len__(self) -> int:
         return len(self._items)
 
@@ -278,14 +295,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             points.shape[0], self.num_points, replace=points.shape[0] < self.num_points
         )
         mesh = template(item.category)
-        coarse_path = self.root / "coarse" / f"{item.model_key}.ply"
-        coarse = None
-        if coarse_path.is_file():
-            import trimesh
-
-            coarse = torch.as_tensor(
-                np.asarray(trimesh.load(coarse_path).vertices), dtype=torch.float32
-            )
+        coarse = self._coarse(item.model_key, rng)
         return {
             "points": points[torch.from_numpy(choice)].float(),
             "category": item.category,
@@ -298,6 +308,21 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             "instance_id": item.instance_id,
             "ground_truth": item.truth() if self.ground_truth else _Guard(),
         }
+
+    def _coarse(self, key: str, rng: np.random.Generator) -> torch.Tensor | None:
+        """The coarse cloud of an instance (read once), subsampled to ``coarse_points``."""
+        if key not in self._coarse_cache:
+            path = self.root / "coarse" / f"{key}.ply"
+            if not path.is_file():
+                return None
+            from catpose.io.meshes import load_point_cloud
+
+            self._coarse_cache[key] = load_point_cloud(path)
+        cloud = self._coarse_cache[key]
+        if cloud.shape[0] > self.coarse_points:
+            keep = rng.choice(cloud.shape[0], self.coarse_points, replace=False)
+            cloud = cloud[torch.from_numpy(np.sort(keep))]
+        return cloud
 
 
 def _no_truth() -> GroundTruth:

@@ -69,3 +69,30 @@ def save_mesh(path: str | os.PathLike, mesh: TriangleMesh) -> Path:
         with open(tmp, mode) as handle:
             handle.write(data)
     return path
+
+
+def load_point_cloud(path: str | os.PathLike, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Read the vertices of a PLY point cloud (e.g. ``coarse/<instance>.ply``) as ``(N, 3)``.
+
+    Raises:
+        MissingFileError: the file does not exist.
+        CorruptFileError: it cannot be parsed, is empty, or has non-finite points.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path)
+    try:
+        loaded = trimesh.load(path, file_type="ply", process=False)
+        vertices = np.asarray(loaded.vertices, dtype=np.float64)
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds
+        raise CorruptFileError(path, f"cannot read as a PLY point cloud ({exc})") from exc
+    if vertices.ndim != 2 or vertices.shape[0] == 0 or vertices.shape[1] != 3:
+        raise CorruptFileError(path, "contains no points")
+    if not np.isfinite(vertices).all():
+        raise CorruptFileError(path, "has NaN or infinite coordinates")
+    return torch.as_tensor(vertices, dtype=dtype)
+
+
+__all__ += ["load_point_cloud"]

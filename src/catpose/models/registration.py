@@ -19,6 +19,7 @@ points into the camera frame.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -38,6 +39,7 @@ __all__ = [
     "Matches",
     "GroupFit",
     "match_features",
+    "soft_matched_points",
     "fit_groups",
     "register_from_features",
     "normalise_cloud",
@@ -52,11 +54,14 @@ class Matches(NamedTuple):
         observed_indices: ``(B, K)`` their nearest observed points in feature space.
         weights: ``(B, K)`` ratio-test weights ``1 - D1 / D2`` (differentiable in the
             features), best first.
+        from_mesh: ``(B, K)`` True for a mesh-to-scene pair (the observed point was
+            matched to the mesh point), False for a scene-to-mesh pair.
     """
 
     mesh_indices: torch.Tensor
     observed_indices: torch.Tensor
     weights: torch.Tensor
+    from_mesh: torch.Tensor
 
 
 class GroupFit(NamedTuple):
@@ -105,32 +110,149 @@ class RegistrationResult(NamedTuple):
     valid: torch.Tensor
 
 
+def _ratio_nearest(distance: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per row of ``(B, R, C)`` distances: the nearest column and ``1 - D1 / D2``."""
+    nearest = torch.topk(distance, 2, dim=-1, largest=False)
+    d1, d2 = nearest.values[..., 0], nearest.values[..., 1]
+    return nearest.indices[..., 0], 1.0 - d1 / d2.clamp_min(eps)
+
+
+def _repeated(weights: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``(B, C)`` bool: the candidate's ``index`` already occurs in a candidate of larger
+    weight (ties broken by position)."""
+    order = torch.argsort(weights.detach(), dim=-1, descending=True, stable=True)
+    rank = torch.empty_like(order)
+    rank.scatter_(1, order, torch.arange(order.shape[1], device=order.device).expand_as(order))
+    size = int(index.max()) + 1
+    best = torch.full((index.shape[0], size), order.shape[1], device=index.device, dtype=rank.dtype)
+    best.scatter_reduce_(1, index, rank, reduce="amin")
+    return torch.gather(best, 1, index) < rank
+
+
+def _top(weights: torch.Tensor, target: torch.Tensor, k: int, one_to_one: bool) -> torch.Tensor:
+    """Indices of the ``k`` best candidates; with ``one_to_one`` a target already taken by
+    a better candidate ranks after every distinct one."""
+    score = weights
+    if one_to_one:
+        score = weights.detach() - 3.0 * _repeated(weights, target).to(weights)
+    return torch.topk(score, k, dim=-1).indices
+
+
 def match_features(
-    mesh_features: torch.Tensor, observed_features: torch.Tensor, k: int, eps: float = 1e-8
+    mesh_features: torch.Tensor,
+    observed_features: torch.Tensor,
+    k: int,
+    bidirectional: bool = False,
+    one_to_one: bool = False,
+    eps: float = 1e-8,
 ) -> Matches:
     """Ratio-test weighted nearest neighbours in feature space, top ``k`` kept.
 
     Args:
         mesh_features: ``(B, M, C)`` L2-normalised.
         observed_features: ``(B, N, C)`` L2-normalised, ``N >= 2``.
-        k: Pairs kept (``k <= M``).
+        k: Pairs kept (``k <= M``; bidirectional: ``ceil(k/2) <= M`` and ``k/2 <= N``).
+        bidirectional: Also match every observed point to its nearest mesh point (ratio
+            test over the mesh points), as UnsupervisedR&R matches both ways, and keep
+            the best ``ceil(k/2)`` mesh-to-scene and ``floor(k/2)`` scene-to-mesh pairs.
+        one_to_one: Within a direction, a *target* point taken by a better pair ranks
+            after all distinct pairs (duplicates fill up only when fewer than needed).
+            Without it, untrained features let one "hub" observed point take every match
+            (all targets coincide: scale 0), and training drifts there: a shrunken
+            object is the cheapest way to lower the rendering loss of a wrong rotation.
         eps: Guards ``D2 = 0``.
 
     Returns:
         :class:`Matches`, sorted by weight (descending).
     """
     m, n = mesh_features.shape[1], observed_features.shape[1]
-    if n < 2:
-        raise InputError("the ratio test needs at least 2 observed points")
-    if not 1 <= k <= m:
-        raise InputError(f"K must be in [1, {m}] (mesh points), got {k}")
+    if n < 2 or (bidirectional and m < 2):
+        raise InputError("the ratio test needs at least 2 points on each side")
+    k_mesh = (k + 1) // 2 if bidirectional else k
+    k_observed = k - k_mesh
+    if k < 1 or k_mesh > m or k_observed > n:
+        limit = min(2 * m, 2 * n + 1) if bidirectional else m
+        raise InputError(f"K must be in [1, {limit}] for {m} mesh and {n} observed points, got {k}")
     distance = 1.0 - mesh_features @ observed_features.transpose(1, 2)  # (B, M, N)
-    nearest = torch.topk(distance, 2, dim=-1, largest=False)
-    d1, d2 = nearest.values[..., 0], nearest.values[..., 1]
-    weights = 1.0 - d1 / d2.clamp_min(eps)
-    kept = torch.topk(weights, k, dim=-1)
-    observed = torch.gather(nearest.indices[..., 0], 1, kept.indices)
-    return Matches(kept.indices, observed, kept.values)
+    to_observed, weight_mesh = _ratio_nearest(distance, eps)
+    mesh_index = torch.arange(m, device=distance.device).expand_as(to_observed)
+    chosen = _top(weight_mesh, to_observed, k_mesh, one_to_one)
+    pairs_mesh = [torch.gather(mesh_index, 1, chosen)]
+    pairs_observed = [torch.gather(to_observed, 1, chosen)]
+    weights = [torch.gather(weight_mesh, 1, chosen)]
+    sides = [torch.ones_like(chosen, dtype=torch.bool)]
+    if k_observed:
+        to_mesh, weight_observed = _ratio_nearest(distance.transpose(1, 2), eps)
+        observed_index = torch.arange(n, device=distance.device).expand_as(to_mesh)
+        chosen = _top(weight_observed, to_mesh, k_observed, one_to_one)
+        pairs_mesh.append(torch.gather(to_mesh, 1, chosen))
+        pairs_observed.append(torch.gather(observed_index, 1, chosen))
+        weights.append(torch.gather(weight_observed, 1, chosen))
+        sides.append(torch.zeros_like(chosen, dtype=torch.bool))
+    mesh_side, observed_side, weight, side = (
+        torch.cat(x, dim=1) for x in (pairs_mesh, pairs_observed, weights, sides)
+    )
+    order = torch.argsort(weight.detach(), dim=-1, descending=True, stable=True)
+    return Matches(
+        torch.gather(mesh_side, 1, order),
+        torch.gather(observed_side, 1, order),
+        torch.gather(weight, 1, order),
+        torch.gather(side, 1, order),
+    )
+
+
+def soft_matched_points(
+    mesh_points: torch.Tensor,
+    observed_points: torch.Tensor,
+    mesh_features: torch.Tensor,
+    observed_features: torch.Tensor,
+    matches: Matches,
+    temperature: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both sides of the matches, the *matched* side replaced by a soft nearest neighbour.
+
+    A mesh-to-scene pair ``(p, q)`` becomes ``(p, sum_j a_j q_j)`` with
+    ``a = softmax(-D(p, .) / temperature)`` over the observed points (and symmetrically
+    for scene-to-mesh pairs), so the fitted similarity is differentiable in the
+    features through the positions, not only through the ratio-test weights. As the
+    temperature goes to 0 this is the hard match.
+
+    Returns:
+        ``(src (B, K, 3), dst (B, K, 3))``.
+    """
+    distance = 1.0 - mesh_features @ observed_features.transpose(1, 2)  # (B, M, N)
+    rows = gather_points(distance, matches.mesh_indices)  # (B, K, N): D(p_i, .)
+    cols = gather_points(distance.transpose(1, 2), matches.observed_indices)  # (B, K, M)
+    soft_dst = torch.softmax(-rows / temperature, dim=-1) @ observed_points.to(rows)
+    soft_src = torch.softmax(-cols / temperature, dim=-1) @ mesh_points.to(cols)
+    hard_src = gather_points(mesh_points, matches.mesh_indices)
+    hard_dst = gather_points(observed_points, matches.observed_indices)
+    side = matches.from_mesh[..., None]
+    src = torch.where(side, hard_src, soft_src.to(hard_src))
+    dst = torch.where(side, soft_dst.to(hard_dst), hard_dst)
+    return src, dst
+
+
+_TETRAHEDRON = torch.tensor(
+    [[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]]
+)
+
+
+def _well_posed(points: torch.Tensor, ratio: float = 1e-6) -> torch.Tensor:
+    """``(..., K, 3)`` -> ``(...)``: the points span more than a line (a similarity fit on
+    them is unique)."""
+    spread = torch.linalg.svdvals(points - points.mean(dim=-2, keepdim=True))
+    return (spread[..., 0] > 1e-12) & (spread[..., 1] > ratio * spread[..., 0])
+
+
+def _uniform(shape: tuple[int, ...], generator) -> torch.Tensor:
+    """Uniform draws of ``shape``; a sequence of generators draws batch row ``i`` from
+    generator ``i`` (so a row's groups do not depend on the rest of the batch)."""
+    if generator is None or isinstance(generator, torch.Generator):
+        return torch.rand(shape, generator=generator)
+    if len(generator) != shape[0]:
+        raise InputError(f"{len(generator)} generators for a batch of {shape[0]}")
+    return torch.stack([torch.rand(shape[1:], generator=g) for g in generator])
 
 
 def fit_groups(
@@ -139,7 +261,7 @@ def fit_groups(
     weights: torch.Tensor,
     groups: int,
     group_size: int,
-    generator: torch.Generator | None = None,
+    generator: torch.Generator | Sequence[torch.Generator] | None = None,
     estimate_scale: bool = True,
 ) -> GroupFit:
     """Randomised weighted Procrustes over groups of correspondences.
@@ -153,7 +275,7 @@ def fit_groups(
         weights: ``(B, K)`` non-negative.
         groups: ``G``.
         group_size: ``K_g`` (>= 3).
-        generator: Random source of the groups.
+        generator: Random source of the groups (one generator, or one per batch row).
         estimate_scale: Fit a scale (else rigid).
 
     Returns:
@@ -166,27 +288,32 @@ def fit_groups(
         )
     device = mesh_points.device
     if groups * group_size == k:
-        order = torch.rand((b, k), generator=generator).argsort(dim=-1).to(device)
+        order = _uniform((b, k), generator).argsort(dim=-1).to(device)
         members = order.reshape(b, groups, group_size)
     else:
-        members = torch.rand((b, groups, k), generator=generator).argsort(dim=-1)[..., :group_size]
+        members = _uniform((b, groups, k), generator).argsort(dim=-1)[..., :group_size]
         members = members.to(device)
     src = gather_points(mesh_points, members)  # (B, G, K_g, 3)
     dst = gather_points(observed_points, members)
     w = torch.gather(weights[:, None].expand(-1, groups, -1), 2, members)
-    fits = umeyama(src, dst, w.clamp_min(0) + 1e-12, estimate_scale, check_degenerate=False)
+    usable = _well_posed(src.detach()) & _well_posed(dst.detach())  # (B, G)
+    # Degenerate groups (collinear or coincident points) have repeated singular values:
+    # their SVD gradient is inf * 0 = NaN even when unused. They are solved on a stand-in
+    # tetrahedron instead (finite, never selected) so the batch's backward stays finite.
+    stand_in = _TETRAHEDRON.to(src)[: group_size % 4 or 4]
+    stand_in = torch.cat([_TETRAHEDRON.to(src)] * (group_size // 4) + [stand_in])[:group_size]
+    keep = usable[..., None, None]
+    src_safe = torch.where(keep, src, stand_in)
+    dst_safe = torch.where(keep, dst, stand_in)
+    w_safe = torch.where(usable[..., None], w.clamp_min(0) + 1e-12, torch.ones_like(w))
+    fits = umeyama(src_safe, dst_safe, w_safe, estimate_scale, check_degenerate=False)
     with torch.no_grad():  # selection only
         moved = fits.detach().apply(src.detach())  # (B, G, K_g, 3)
         residual = ((moved - dst.detach()) ** 2).sum(-1)
         wg = w.detach().clamp_min(0)
         losses = (wg * residual).sum(-1) / wg.sum(-1).clamp_min(1e-12)
-        # a group whose points are (nearly) collinear fits any rotation about their line,
-        # and one whose targets coincide fits scale 0: neither may win
-        spread = torch.linalg.svdvals(src.detach() - src.detach().mean(dim=-2, keepdim=True))
-        spread_target = torch.linalg.svdvals(dst.detach() - dst.detach().mean(dim=-2, keepdim=True))
-        usable = (spread[..., 1] > 1e-6 * spread[..., 0]) & (spread_target[..., 1] > 0)
         if estimate_scale:
-            usable &= torch.isfinite(fits.scale) & (fits.scale > 1e-9)
+            usable = usable & torch.isfinite(fits.scale) & (fits.scale > 1e-9)
         losses = torch.where(torch.isfinite(losses) & usable, losses, torch.inf)
         best = losses.argmin(dim=-1)
     rows = torch.arange(b, device=device)
@@ -205,7 +332,10 @@ def register_from_features(
     k: int,
     groups: int,
     group_size: int,
-    generator: torch.Generator | None = None,
+    generator: torch.Generator | Sequence[torch.Generator] | None = None,
+    bidirectional: bool = False,
+    one_to_one: bool = False,
+    temperature: float = 0.0,
 ) -> RegistrationResult:
     """Match by features, fit groups, pick the best (the learned-feature-free half of
     :class:`RegistrationNet`, usable with any features, oracle ones included).
@@ -217,10 +347,23 @@ def register_from_features(
         observed_features: ``(B, N, C)`` L2-normalised.
         k, groups, group_size: ``K``, ``G``, ``K_g``.
         generator: Random source of the groups.
+        bidirectional: Match in both directions (see :func:`match_features`).
+        one_to_one: Prefer distinct pairs (see :func:`match_features`).
+        temperature: > 0: soft matched positions (:func:`soft_matched_points`);
+            0: hard nearest neighbours (the paper).
     """
-    matches = match_features(mesh_features, observed_features, min(k, mesh_points.shape[1]))
-    src = gather_points(mesh_points, matches.mesh_indices)
-    dst = gather_points(observed_points, matches.observed_indices)
+    m, n = mesh_points.shape[1], observed_points.shape[1]
+    limit = min(2 * m, 2 * n + 1) if bidirectional else m
+    matches = match_features(
+        mesh_features, observed_features, min(k, limit), bidirectional, one_to_one
+    )
+    if temperature > 0:
+        src, dst = soft_matched_points(
+            mesh_points, observed_points, mesh_features, observed_features, matches, temperature
+        )
+    else:
+        src = gather_points(mesh_points, matches.mesh_indices)
+        dst = gather_points(observed_points, matches.observed_indices)
     fit = fit_groups(src, dst, matches.weights, groups, group_size, generator)
     return RegistrationResult(
         fit.similarity,
@@ -253,6 +396,12 @@ class RegistrationConfig:
         heads: Linformer heads.
         proj_len: Linformer compressed length.
         k: Correspondences kept (``K``).
+        bidirectional: Match in both directions (UnsupervisedR&R); False is the paper's
+            mesh-to-scene matching only.
+        one_to_one: Within a direction, prefer pairs with distinct targets (see
+            :func:`match_features`); False is the paper's plain top K.
+        temperature: Soft nearest-neighbour positions in the fit
+            (:func:`soft_matched_points`); 0 is the paper's hard matches.
         train_groups, train_group_size: ``G`` and ``K_g`` in training mode.
         test_groups, test_group_size: ``G`` and ``K_g`` in eval mode.
         seed: Seed of the group sampling when no generator is passed.
@@ -265,6 +414,9 @@ class RegistrationConfig:
     heads: int = 4
     proj_len: int = 64
     k: int = 400
+    bidirectional: bool = True
+    one_to_one: bool = True
+    temperature: float = 0.05
     train_groups: int = 10
     train_group_size: int = 40
     test_groups: int = 100
@@ -318,13 +470,19 @@ class RegistrationNet(nn.Module):
             fo = self.lift(self.backbone(normalise_cloud(observed_points))[0])
         fm, fo = self.self_mesh(fm), self.self_observed(fo)
         fm, fo = self.cross_mesh(fm, fo), self.cross_observed(fo, fm)
-        return F.normalize(self.project(fm), dim=-1), F.normalize(self.project(fo), dim=-1)
+        # centre each cloud's features over its points before normalising: without it a
+        # component common to all points dominates and every cosine distance starts in a
+        # narrow band (0.1-0.25 measured at init), so ratio weights and soft matches are flat
+        fm, fo = self.project(fm), self.project(fo)
+        fm = fm - fm.mean(dim=1, keepdim=True)
+        fo = fo - fo.mean(dim=1, keepdim=True)
+        return F.normalize(fm, dim=-1), F.normalize(fo, dim=-1)
 
     def forward(
         self,
         mesh_points: torch.Tensor,
         observed_points: torch.Tensor,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
     ) -> RegistrationResult:
         """Register.
 
@@ -347,5 +505,15 @@ class RegistrationNet(nn.Module):
             else (c.test_groups, c.test_group_size)
         )
         return register_from_features(
-            mesh_points, observed_points, fm, fo, c.k, groups, size, generator
+            mesh_points,
+            observed_points,
+            fm,
+            fo,
+            c.k,
+            groups,
+            size,
+            generator,
+            c.bidirectional,
+            c.one_to_one,
+            c.temperature,
         )

@@ -1,0 +1,105 @@
+"""``catpose train deform|register``: the two self-supervised training stages."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+__all__ = ["add_parser", "run"]
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, help="training recipe YAML (training/*.yaml)")
+    parser.add_argument(
+        "--data", type=Path, required=True, help="training crops (catpose synth or NOCS folder)"
+    )
+    parser.add_argument(
+        "--val",
+        type=Path,
+        help="held-out folder for validation (default: hold out scenes of --data)",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="run folder (RUN)")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a recipe value, e.g. --set deform.optim.epochs=3 (repeatable)",
+    )  # fmt: skip
+    parser.add_argument("--resume", action="store_true", help="continue from RUN/<stage>/last.ckpt")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_parser(verbs: argparse._SubParsersAction) -> None:
+    parser = verbs.add_parser(
+        "train",
+        help="train DeformNet (stage 1) or RegistrationNet (stage 2) without pose labels",
+        description=(
+            "Self-supervised training. `deform` fits DeformNet to the coarse point clouds "
+            "(run `catpose coarse-pc` first) and writes RUN/deform/{last,best}.ckpt; `register` "
+            "trains RegistrationNet with DeformNet frozen, supervised only by rendering the posed "
+            "deformed mesh and comparing it with the observed points, and writes "
+            "RUN/register/{last,best}.ckpt. Distributed: torchrun --nproc_per_node=N -m catpose.cli "
+            "train ... (the batch size is global)."
+        ),
+    )
+    stages = parser.add_subparsers(dest="stage", metavar="STAGE", required=True)
+    deform = stages.add_parser("deform", help="stage 1: shape deformation")
+    _common(deform)
+    register = stages.add_parser("register", help="stage 2: registration through rendering")
+    _common(register)
+    register.add_argument(
+        "--deform", type=Path, required=True, help="RUN/deform/last.ckpt (or best.ckpt)"
+    )
+    register.add_argument(
+        "--renderer", choices=("mitsuba", "mitsuba-interior", "mitsuba-projective", "softras"),
+        help="differentiable renderer (default: the recipe's register.render.renderer)",
+    )  # fmt: skip
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from catpose import backend
+    from catpose.errors import MissingFileError
+    from catpose.train import (
+        DeformStage,
+        RegisterStage,
+        init_distributed,
+        load_checkpoint,
+        load_config,
+        train_stage,
+    )
+    from catpose.train.datasets import training_datasets
+
+    overrides = list(args.set)
+    if getattr(args, "renderer", None):
+        overrides.append(f"register.render.renderer={args.renderer}")
+    config = load_config(args.config, overrides)
+    for folder in (args.data, args.val):
+        if folder is not None and not folder.is_dir():
+            raise MissingFileError(folder)
+    context = init_distributed()
+    threads = config.threads or max(1, (os.cpu_count() or 1) // context.world_size)
+    torch.set_num_threads(threads)
+    if args.stage == "register":
+        backend.init(threads=threads)
+    torch.manual_seed(config.seed)
+    train, val = training_datasets(config, args.data, args.val)
+    if args.stage == "deform":
+        stage = DeformStage(config, context.device)
+    else:
+        stage = RegisterStage(config, load_checkpoint(args.deform, "deform"), context.device)
+    stage.check_dataset(train)
+    result = train_stage(stage, config, train, val, args.out, args.resume, context, not args.quiet)
+    if context.is_main:
+        shown = ", ".join(f"{k} {v:.4g}" for k, v in result.last_metrics.items())
+        print(
+            f"{args.stage}: {result.steps} steps in {result.seconds:.0f} s"
+            f"{f' ({result.skipped_steps} skipped: non-finite loss)' if result.skipped_steps else ''}; "
+            f"checkpoints in {result.folder}"
+        )
+        if shown:
+            print(f"validation: {shown}")
+    if context.distributed:
+        torch.distributed.destroy_process_group()
+    return 0

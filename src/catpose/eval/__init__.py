@@ -1,0 +1,1 @@
+"""Evaluation: NOCS pose metrics, shape metrics, baselines, reports."""

@@ -1,0 +1,94 @@
+"""Training and validation views of a crop folder."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from catpose.data import ObjectCropDataset
+from catpose.errors import ConfigError
+from catpose.train.config import TrainConfig
+
+__all__ = ["CropSubset", "training_datasets"]
+
+
+class CropSubset:
+    """Some items of an :class:`ObjectCropDataset`, keeping ``root`` and ``categories``."""
+
+    def __init__(self, dataset: ObjectCropDataset, indices: list[int]):
+        self.dataset, self.indices = dataset, list(indices)
+        self.root = dataset.root
+
+    @property
+    def categories(self) -> list[str]:
+        every = self.dataset.categories
+        return [every[i] for i in self.indices]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, index: int) -> dict:
+        return self.dataset[self.indices[index]]
+
+
+def training_datasets(
+    config: TrainConfig, data: Path, val: Path | None = None
+) -> tuple[CropSubset, CropSubset | None]:
+    """The training view (no ground truth) and the validation view (with it).
+
+    Without a ``val`` folder, the last ``data.val_fraction`` of the scenes (sorted by
+    name) of ``data`` are held out; all views of a scene stay on one side.
+    """
+    d = config.data
+    train_all = ObjectCropDataset(
+        data,
+        d.num_points,
+        d.min_pixels,
+        ground_truth=False,
+        seed=config.seed,
+        coarse_points=d.coarse_points,
+    )
+    wanted = set(d.categories)
+    unknown = wanted - {"bottle", "bowl", "camera", "can", "laptop", "mug"}
+    if unknown:
+        raise ConfigError(f"data.categories: unknown {', '.join(sorted(unknown))}")
+
+    def keep(categories: list[str]) -> list[int]:
+        return [i for i, c in enumerate(categories) if not wanted or c in wanted]
+
+    if val is not None:
+        val_all = ObjectCropDataset(
+            val,
+            d.num_points,
+            d.min_pixels,
+            ground_truth=True,
+            seed=config.seed + 1,
+            coarse_points=d.coarse_points,
+        )
+        train_idx, val_idx = keep(train_all.categories), keep(val_all.categories)
+    else:
+        scenes = train_all.scenes
+        ordered = sorted(set(scenes))
+        held = (
+            set(ordered[len(ordered) - math.ceil(d.val_fraction * len(ordered)) :])
+            if d.val_fraction
+            else set()
+        )
+        if held and len(held) == len(ordered):
+            held = set()  # one scene only: nothing to hold out
+        chosen = set(keep(train_all.categories))
+        train_idx = [i for i in sorted(chosen) if scenes[i] not in held]
+        val_idx = [i for i in sorted(chosen) if scenes[i] in held]
+        val_all = ObjectCropDataset(
+            data,
+            d.num_points,
+            d.min_pixels,
+            ground_truth=True,
+            seed=config.seed + 1,
+            coarse_points=d.coarse_points,
+        )
+    if not train_idx:
+        raise ConfigError(f"{data}: no training crops (of categories {sorted(wanted) or 'any'})")
+    train = CropSubset(train_all, train_idx)
+    validation = CropSubset(val_all, val_idx) if val_idx else None
+    return train, validation

@@ -1,0 +1,375 @@
+"""The two self-supervised training stages: what one step computes, and validation.
+
+- :class:`DeformStage`: DeformNet against the coarse point clouds
+  (``L_df = 3 L_cd + 0.1 L_lap + 0.01 L_nc``).
+- :class:`RegisterStage`: RegistrationNet with DeformNet frozen; the posed deformed mesh
+  is rendered in the object's crop and lifted back to points
+  (``L_pose = 10 L_geo + 0.1 L_wcorr``).
+
+Neither reads a pose label: batches come from :func:`catpose.train.batches.collate_crops`,
+which carries no ground truth. Validation, on held-out crops built with
+``ground_truth=True``, reports pose and shape metrics; the checkpoint kept as best is
+chosen by the self-supervised validation loss (``val_loss``), not by the labels.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from catpose.errors import ConfigError
+from catpose.geometry import (
+    Intrinsics,
+    Similarity,
+    chamfer_distance,
+    face_adjacency,
+    load_mesh,
+    sample_surface,
+    uniform_laplacian,
+)
+from catpose.losses import (
+    chamfer_loss,
+    geometric_consistency_loss,
+    mesh_laplacian_loss,
+    normal_consistency,
+    weighted_correspondence_loss,
+)
+from catpose.models import DeformNet, RegistrationNet, template_points
+from catpose.render.crops import ObjectCropRenderer, make_renderer
+from catpose.shapes import template
+from catpose.train.config import TrainConfig
+
+__all__ = ["DeformStage", "RegisterStage", "step_generator", "load_deform_net"]
+
+
+CPU = torch.device("cpu")
+
+
+def step_generator(seed: int, step: int, stream: int = 0) -> torch.Generator:
+    """The random source of one training step (so resuming replays it exactly)."""
+    return torch.Generator().manual_seed((int(seed) * 7_919 + int(step)) * 31 + stream)
+
+
+class _Templates:
+    """Per-category template tensors, computed once."""
+
+    def __init__(self, mode: str, seed: int):
+        self.mode, self.seed = mode, seed
+        self._cache: dict[str, dict] = {}
+
+    def get(self, category: str) -> dict:
+        if category not in self._cache:
+            if self.mode == "points":
+                self._cache[category] = {
+                    "vertices": template_points(category, seed=self.seed),
+                    "faces": None,
+                }
+            else:
+                mesh = template(category)
+                vertices = mesh.vertices.float()
+                self._cache[category] = {
+                    "vertices": vertices,
+                    "faces": mesh.faces,
+                    "laplacian": uniform_laplacian(mesh.faces, vertices.shape[0]),
+                    "adjacency": face_adjacency(mesh.faces, vertices.shape[0]),
+                }
+        return self._cache[category]
+
+
+def _unwrap(module: nn.Module) -> nn.Module:
+    return module.module if hasattr(module, "module") else module
+
+
+class DeformStage:
+    """Stage 1. ``net`` is the trained module (wrapped in DDP by the trainer when
+    distributed).
+
+    Args:
+        config: The recipe.
+        device: Where torch runs.
+    """
+
+    name = "deform"
+
+    def __init__(self, config: TrainConfig, device: torch.device = CPU):
+        self.config, self.device = config, device
+        self.net: nn.Module = DeformNet(config.deform.model).to(device)
+        self.templates = _Templates(config.deform.template, config.seed)
+
+    @property
+    def optim(self):
+        return self.config.deform.optim
+
+    def check_dataset(self, dataset) -> None:
+        """The coarse clouds must exist (``catpose coarse-pc``)."""
+        if len(dataset) and dataset[0]["coarse"] is None:
+            raise ConfigError(
+                f"{dataset.root}: no coarse point clouds; run `catpose coarse-pc --data "
+                f"{dataset.root}` first"
+            )
+
+    def deformed(self, net: nn.Module, category: str, points: torch.Tensor) -> torch.Tensor:
+        """``(B, V, 3)`` deformed template for ``(B, N, 3)`` observed points."""
+        vertices = self.templates.get(category)["vertices"].to(self.device)
+        batch = vertices[None].expand(points.shape[0], -1, -1)
+        return batch + net(batch, points)
+
+    def loss(self, batch: dict, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """One step's ``L_df`` and its parts."""
+        cfg = self.config.deform
+        points = batch["points"].to(self.device)
+        tpl = self.templates.get(batch["category"])
+        deformed = self.deformed(self.net, batch["category"], points)
+        chamfers = []
+        for i, coarse in enumerate(batch["coarse"]):
+            generator = step_generator(self.config.seed, step, batch["indices"][i] + 1)
+            if coarse is None:
+                raise ConfigError(f"{batch['frames'][i]}: no coarse point cloud (run coarse-pc)")
+            coarse = coarse.to(self.device)
+            if tpl["faces"] is None:
+                surface = deformed[i]
+            else:
+                surface = sample_surface(deformed[i], tpl["faces"], cfg.surface_points, generator)
+            chamfers.append(chamfer_loss(surface, coarse))
+        l_cd = torch.stack(chamfers).mean()
+        parts = {"cd": l_cd}
+        loss = cfg.loss.chamfer * l_cd
+        if tpl["faces"] is not None:
+            reference = tpl["vertices"].to(self.device)[None].expand_as(deformed)
+            l_lap = mesh_laplacian_loss(reference, deformed, tpl["faces"], tpl["laplacian"]).mean()
+            l_nc = normal_consistency(deformed, tpl["faces"], tpl["adjacency"]).mean()
+            loss = loss + cfg.loss.laplacian * l_lap + cfg.loss.normal * l_nc
+            parts.update(lap=l_lap, nc=l_nc)
+        return loss, {
+            "loss": float(loss.detach()),
+            **{k: float(v.detach()) for k, v in parts.items()},
+        }
+
+    @torch.no_grad()
+    def validate(self, dataset, max_items: int) -> dict[str, float]:
+        """Chamfer to the coarse cloud (``val_loss``, label-free) and the shape metric:
+        Chamfer (x1e-3) of template and deformed template to the true instance mesh."""
+        net = _unwrap(self.net).eval()
+        losses, cd, cd_template = [], [], []
+        generator = torch.Generator().manual_seed(12345)
+        for index in range(min(len(dataset), max_items)):
+            item = dataset[index]
+            tpl = self.templates.get(item["category"])
+            deformed = self.deformed(net, item["category"], item["points"][None].to(self.device))[0]
+            truth_mesh = load_mesh(dataset.root / item["ground_truth"].mesh)
+            truth = sample_surface(truth_mesh.vertices.float(), truth_mesh.faces, 2048, generator)
+            if tpl["faces"] is None:
+                surface, surface_tpl = deformed, tpl["vertices"]
+            else:
+                surface = sample_surface(deformed, tpl["faces"], 2048, generator)
+                surface_tpl = sample_surface(tpl["vertices"], tpl["faces"], 2048, generator)
+            if item["coarse"] is not None:
+                losses.append(float(chamfer_distance(surface, item["coarse"].to(self.device))))
+            cd.append(1e3 * float(chamfer_distance(surface.cpu(), truth)))
+            cd_template.append(1e3 * float(chamfer_distance(surface_tpl.cpu(), truth)))
+        self.net.train()
+        if not cd:
+            return {}
+        return {
+            "val_loss": float(np.mean(losses)) if losses else float(np.mean(cd)),
+            "cd_x1e3": float(np.mean(cd)),
+            "template_cd_x1e3": float(np.mean(cd_template)),
+            "items": len(cd),
+        }
+
+    def checkpoint_extra(self) -> dict:
+        return {}
+
+
+def load_deform_net(state: dict, device: torch.device = CPU) -> tuple[DeformNet, TrainConfig]:
+    """A frozen DeformNet and its recipe from a deformation checkpoint's state."""
+    from catpose.train.config import TrainConfig, config_from_dict
+
+    config = config_from_dict(TrainConfig, state["config"])
+    net = DeformNet(config.deform.model)
+    try:
+        net.load_state_dict(state["model"])
+    except (RuntimeError, KeyError) as exc:
+        raise ConfigError(f"the deformation checkpoint does not fit DeformNet ({exc})") from None
+    net.to(device).eval().requires_grad_(False)
+    return net, config
+
+
+class RegisterStage:
+    """Stage 2: RegistrationNet supervised by rendering, DeformNet frozen.
+
+    Args:
+        config: The recipe.
+        deform_state: The loaded deformation checkpoint.
+        device: Where torch runs.
+    """
+
+    name = "register"
+
+    def __init__(self, config: TrainConfig, deform_state: dict, device: torch.device = CPU):
+        self.config, self.device = config, device
+        self.deform_net, deform_config = load_deform_net(deform_state, device)
+        if deform_config.deform.template != "mesh":
+            raise ConfigError(
+                "the registration stage renders the deformed *mesh*; this deformation checkpoint "
+                "was trained with the point template (deform.template=points, the Ours-P ablation)"
+            )
+        self.templates = _Templates("mesh", config.seed)
+        self.net: nn.Module = RegistrationNet(config.register.model).to(device)
+        self._renderers: dict[Intrinsics, ObjectCropRenderer] = {}
+        self.empty_renders = 0
+
+    @property
+    def optim(self):
+        return self.config.register.optim
+
+    def check_dataset(self, dataset) -> None:
+        return None
+
+    def crop_renderer(self, intrinsics: Intrinsics) -> ObjectCropRenderer:
+        if intrinsics not in self._renderers:
+            render = self.config.register.render
+            self._renderers[intrinsics] = ObjectCropRenderer(
+                intrinsics,
+                lambda k: (
+                    make_renderer(render.renderer, k, spp=render.spp)
+                    if render.renderer.startswith("mitsuba")
+                    else make_renderer(render.renderer, k)
+                ),
+                window=render.window,
+                margin=render.margin,
+            )
+        return self._renderers[intrinsics]
+
+    def forward(self, net: nn.Module, batch: dict, step: int):
+        """Deform (frozen), sample, register. Returns ``(deformed, result)``."""
+        cfg = self.config.register
+        points = batch["points"].to(self.device)
+        tpl = self.templates.get(batch["category"])
+        vertices = tpl["vertices"].to(self.device)[None].expand(points.shape[0], -1, -1)
+        with torch.no_grad():
+            deformed = vertices + self.deform_net(vertices, points)
+        indices = batch.get("indices", list(range(points.shape[0])))
+        mesh_points = torch.stack(
+            [
+                sample_surface(
+                    deformed[i],
+                    tpl["faces"],
+                    cfg.mesh_points,
+                    step_generator(self.config.seed, step, 2 * j + 1),
+                )
+                for i, j in enumerate(indices)
+            ]
+        )
+        groups = [step_generator(self.config.seed, step, 2 * j + 2) for j in indices]
+        return deformed, net(mesh_points, points, generator=groups)
+
+    def geometric(
+        self, similarity: Similarity, deformed: torch.Tensor, faces, points, intrinsics, seed
+    ):
+        crop = self.crop_renderer(intrinsics)
+        renderer, camera, window = crop.prepare(points)
+        camera_vertices = similarity.apply(deformed)
+        return geometric_consistency_loss(
+            renderer, camera_vertices, faces, points, camera, window=window, seed=seed
+        )
+
+    def loss(self, batch: dict, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """One step's ``L_pose`` and its parts."""
+        cfg = self.config.register
+        deformed, result = self.forward(self.net, batch, step)
+        faces = self.templates.get(batch["category"])["faces"]
+        points = batch["points"].to(self.device)
+        geo, empty = [], 0
+        for i in range(points.shape[0]):
+            if not bool(result.valid[i]):
+                continue
+            g = self.geometric(
+                result.similarity[i],
+                deformed[i],
+                faces,
+                points[i],
+                batch["intrinsics"][i],
+                seed=(self.config.seed * 7_919 + step) * 4_096 + batch["indices"][i],
+            )
+            geo.append(g.loss)
+            empty += int(g.empty)
+        self.empty_renders += empty
+        if not geo:  # every object's matches were degenerate: the trainer skips the step
+            nan = torch.full((), math.nan, device=self.device)
+            return nan, {"loss": math.nan, "degenerate": points.shape[0]}
+        l_geo = torch.stack(geo).mean()
+        valid = result.valid
+        l_corr = weighted_correspondence_loss(
+            result.similarity[valid],
+            result.mesh_points[valid],
+            result.observed_points[valid],
+            result.weights[valid],
+        ).mean()
+        loss = cfg.loss.geometric * l_geo + cfg.loss.correspondence * l_corr
+        return loss, {
+            "loss": float(loss.detach()),
+            "geo": float(l_geo.detach()),
+            "wcorr": float(l_corr.detach()),
+            "empty": empty,
+        }
+
+    @torch.no_grad()
+    def validate(self, dataset, max_items: int) -> dict[str, float]:
+        """Label-free ``val_loss`` (L_geo at test-time groups) and pose errors against
+        the held-out ground truth (median rotation / translation error, 5°5cm and
+        10°5cm accuracy, scale error)."""
+        from catpose.eval.nocs_metrics import rotation_translation_error
+
+        net = _unwrap(self.net).eval()
+        geo, rot, trans, scale = [], [], [], []
+        for index in range(min(len(dataset), max_items)):
+            item = dataset[index]
+            batch = {
+                "points": item["points"][None],
+                "category": item["category"],
+                "intrinsics": [item["intrinsics"]],
+            }
+            deformed, result = self.forward(net, batch, step=10**9 + index)
+            if not bool(result.valid[0]):
+                rot.append(180.0)
+                trans.append(math.inf)
+                continue
+            with torch.enable_grad():  # the renderers build graphs; cheap to discard
+                g = self.geometric(
+                    result.similarity[0],
+                    deformed[0],
+                    self.templates.get(item["category"])["faces"],
+                    batch["points"][0].to(self.device),
+                    item["intrinsics"],
+                    seed=index,
+                )
+            geo.append(float(g.loss))
+            truth = item["ground_truth"]
+            predicted = result.similarity[0].matrix().double().cpu().numpy()
+            r, t = rotation_translation_error(
+                predicted, truth.sRT.numpy(), item["category"], truth.handle_visible
+            )
+            rot.append(r)
+            trans.append(t)
+            s_true = float(Similarity.from_matrix(truth.sRT).scale)
+            scale.append(abs(float(result.similarity.scale[0]) / s_true - 1.0))
+        self.net.train()
+        if not rot:
+            return {}
+        rot_a, trans_a = np.array(rot), np.array(trans)
+        return {
+            "val_loss": float(np.mean(geo)) if geo else math.inf,
+            "rot_median_deg": float(np.median(rot_a)),
+            "trans_median_cm": float(np.median(trans_a)),
+            "scale_error_median": float(np.median(scale)) if scale else math.inf,
+            "acc_5deg5cm": float(np.mean((rot_a <= 5) & (trans_a <= 5)) * 100),
+            "acc_10deg5cm": float(np.mean((rot_a <= 10) & (trans_a <= 5)) * 100),
+            "items": len(rot),
+        }
+
+    def checkpoint_extra(self) -> dict:
+        return {"deform_model": self.deform_net.state_dict()}

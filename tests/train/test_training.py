@@ -1,0 +1,238 @@
+"""Training end to end on a tiny generated dataset: both stages learn, resume after
+SIGKILL is exact, 2-process DDP equals one process, and no pose label is read."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from catpose.cli import main
+from catpose.train import DeformStage, RegisterStage, load_checkpoint, load_config
+from catpose.train.batches import collate_crops, epoch_batches
+from catpose.train.datasets import training_datasets
+
+SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
+
+
+@pytest.fixture(scope="module")
+def crops(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    spec = root / "spec.yaml"
+    spec.write_text(
+        yaml.safe_dump(
+            {
+                "views": 3,
+                "intrinsics": "150.0,148.0,63.3,47.6,128,96",
+                "sensor": "clean",
+                "distance": [0.6, 0.8],
+                "categories": ["mug", "bowl"],
+            }
+        )
+    )
+    data = root / "d"
+    assert (
+        main(["synth", "--spec", str(spec), "--out", str(data), "--num-scenes", "4", "--quiet"])
+        == 0
+    )
+    # 8 views per instance, the missing ones rendered: complete clouds, as the method needs
+    assert main(["coarse-pc", "--data", str(data), "--views", "8", "--quiet"]) == 0
+    return data
+
+
+def _cli(*args):
+    env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, "-m", "catpose.cli", *map(str, args)],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+
+
+def _weights(path):
+    return load_checkpoint(path)["model"]
+
+
+def _strict_json_lines(path):
+    def refuse(name):
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    return [json.loads(line, parse_constant=refuse) for line in path.read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(crops, tmp_path_factory):
+    run = tmp_path_factory.mktemp("run")
+    assert (
+        main(
+            [
+                "train",
+                "deform",
+                "--config",
+                str(SMOKE),
+                "--data",
+                str(crops),
+                "--out",
+                str(run),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    return run
+
+
+def test_smoke_training_of_both_stages(crops, smoke_run):
+    run = smoke_run
+    code = main(
+        ["train", "register", "--config", str(SMOKE), "--data", str(crops), "--out", str(run),
+         "--deform", str(run / "deform" / "last.ckpt"), "--quiet"]
+    )  # fmt: skip
+    assert code == 0
+    for stage in ("deform", "register"):
+        folder = run / stage
+        assert {"config.yaml", "last.ckpt", "best.ckpt", "log.jsonl"} <= {
+            p.name for p in folder.iterdir()
+        }
+        assert load_config(folder / "config.yaml") == load_config(SMOKE)
+        records = _strict_json_lines(folder / "log.jsonl")
+        assert any(r["kind"] == "train" for r in records) and any(
+            r["kind"] == "val" for r in records
+        )
+        assert load_checkpoint(folder / "last.ckpt", stage)["progress"]["epoch"] == 2
+    val = [r for r in _strict_json_lines(run / "deform" / "log.jsonl") if r["kind"] == "val"][-1]
+    assert val["cd_x1e3"] > 0 and val["template_cd_x1e3"] > 0
+    bad = _cli("train", "register", "--config", SMOKE, "--data", crops, "--out", run,
+               "--deform", run / "register" / "last.ckpt")  # fmt: skip
+    assert (
+        bad.returncode == 2 and "expected 'deform'" in bad.stderr and "Traceback" not in bad.stderr
+    )
+
+
+def _mean_loss(stage, data, batches, step=0):
+    with torch.no_grad():
+        return sum(
+            float(
+                stage.loss(collate_crops([data[i] for i in b]), step)[1][
+                    "cd" if stage.name == "deform" else "geo"
+                ]
+            )
+            for b in batches
+        ) / len(batches)
+
+
+def test_deformation_lowers_the_chamfer_to_the_coarse_cloud(crops):
+    config = load_config(SMOKE, ["deform.surface_points=1024"])
+    torch.manual_seed(0)
+    train, _ = training_datasets(config, crops)
+    stage = DeformStage(config)
+    batches = epoch_batches(train.categories, 2, 0, 0)[:4]
+    before = _mean_loss(stage, train, batches)
+    optimizer = torch.optim.Adam(stage.net.parameters(), lr=1e-3)
+    for step in range(60):
+        loss, _ = stage.loss(collate_crops([train[i] for i in batches[step % 4]]), step)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    after = _mean_loss(stage, train, batches)
+    assert after < 0.9 * before, (before, after)  # 150 steps: about 0.66
+
+
+def test_registration_lowers_the_geometric_loss(crops, smoke_run):
+    """Gradient descent through the whole path (render -> Umeyama -> soft matches ->
+    features) lowers L_geo on a handful of crops (one batch, its random draws fixed)."""
+    config = load_config(SMOKE)
+    torch.manual_seed(0)
+    train, _ = training_datasets(config, crops)
+    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
+    batch = collate_crops([train[i] for i in epoch_batches(train.categories, 2, 0, 0)[0]])
+    before = stage.loss(batch, 0)[1]["geo"]
+    optimizer = torch.optim.Adam(stage.net.parameters(), lr=1e-3)
+    for _ in range(40):
+        loss, _ = stage.loss(batch, 0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    after = stage.loss(batch, 0)[1]["geo"]
+    assert after < 0.75 * before, (before, after)
+
+
+def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(crops, tmp_path):
+    args = ["train", "deform", "--config", SMOKE, "--data", crops, "--quiet",
+            "--set", "deform.optim.max_steps_per_epoch=8"]  # fmt: skip
+    straight = _cli(*args, "--out", tmp_path / "a")
+    assert straight.returncode == 0, straight.stderr
+    env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "catpose.cli", *map(str, args), "--out", str(tmp_path / "b")],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    last = tmp_path / "b" / "deform" / "last.ckpt"
+    deadline = time.time() + 120
+    while time.time() < deadline and process.poll() is None:
+        if last.is_file():
+            try:
+                progress = load_checkpoint(last)["progress"]
+            except Exception:
+                progress = {"epoch": 0, "step_in_epoch": 0}
+            if progress["epoch"] == 0 and progress["step_in_epoch"] >= 3:
+                break
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    assert process.wait() == -signal.SIGKILL  # killed, not finished
+    killed_at = load_checkpoint(last)["progress"]
+    assert killed_at["epoch"] == 0 and 0 < killed_at["step_in_epoch"] < 8  # mid-epoch
+    resumed = _cli(*args, "--out", tmp_path / "b", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    a, b = _weights(tmp_path / "a" / "deform" / "last.ckpt"), _weights(last)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_two_process_gloo_ddp_matches_one_process_with_the_same_global_batch(crops, tmp_path):
+    common = ["train", "deform", "--config", str(SMOKE), "--data", str(crops), "--quiet",
+              "--set", "data.batch_size=2", "--set", "data.val_fraction=0"]  # fmt: skip
+    single = _cli(*common, "--out", tmp_path / "one")
+    assert single.returncode == 0, single.stderr
+    env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    ddp = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+         "-m", "catpose.cli", *common, "--out", str(tmp_path / "two")],
+        env=env, capture_output=True, text=True,
+    )  # fmt: skip
+    assert ddp.returncode == 0, ddp.stderr[-3000:]
+    other = _cli(*common, "--out", tmp_path / "other", "--set", "seed=1")
+    assert other.returncode == 0, other.stderr
+    one, two, three = (
+        _weights(tmp_path / n / "deform" / "last.ckpt") for n in ("one", "two", "other")
+    )
+    # float32 all-reduce order differs from one process's sum: Adam turns that into at
+    # most ~1e-5 here, against > 1e-2 between two seeds
+    assert max(float((one[k] - two[k]).abs().max()) for k in one) < 1e-4
+    assert max(float((one[k] - three[k]).abs().max()) for k in one) > 1e-2
+
+
+def test_training_reads_no_pose_label(crops, tmp_path):
+    """Scrambling every pose label of the training folder changes nothing."""
+    scrambled = tmp_path / "scrambled"
+    shutil.copytree(crops, scrambled)
+    for path in scrambled.glob("*_gt.json"):
+        gt = json.loads(path.read_text())
+        for inst in gt["instances"]:
+            inst["sRT"] = [[9.0, 0, 0, 1], [0, 9.0, 0, 2], [0, 0, 9.0, 3], [0, 0, 0, 1]]
+            inst["size"], inst["scale"], inst["handle_visible"] = [5.0, 5.0, 5.0], 9.0, False
+        path.write_text(json.dumps(gt))
+    common = ["train", "deform", "--config", SMOKE, "--quiet", "--set", "data.val_fraction=0"]
+    for name, data in (("clean", crops), ("scrambled", scrambled)):
+        result = _cli(*common, "--data", data, "--out", tmp_path / name)
+        assert result.returncode == 0, result.stderr
+    a = _weights(tmp_path / "clean" / "deform" / "last.ckpt")
+    b = _weights(tmp_path / "scrambled" / "deform" / "last.ckpt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
