@@ -20,10 +20,11 @@ from catpose.geometry import (
     Similarity,
     chamfer_distance,
     laplacian_loss,
+    nearest_neighbors,
     normal_consistency_loss,
 )
 from catpose.render.base import DepthRenderer, Window
-from catpose.render.lift import lift
+from catpose.render.lift import lift_weighted
 
 __all__ = [
     "DeformLossWeights",
@@ -34,7 +35,31 @@ __all__ = [
     "weighted_correspondence_loss",
     "geometric_consistency_loss",
     "GeometricConsistency",
+    "coverage_weighted_chamfer",
 ]
+
+
+def coverage_weighted_chamfer(
+    rendered: torch.Tensor, coverage: torch.Tensor, observed: torch.Tensor
+) -> torch.Tensor:
+    """Chamfer between lifted rendered points and observed points, each rendered point
+    weighted by its pixel's coverage.
+
+    The positions of points lifted at fixed pixels move only with their depth, so a plain
+    Chamfer on them is blind to silhouette motion (sideways moves change which pixels are
+    covered, not where their points are). Weighting the rendered-to-observed term by the
+    (differentiable) coverage puts that motion back: growing coverage where the rendered
+    surface meets the observation lowers the loss.
+
+    Args:
+        rendered: ``(R, 3)`` lifted points.
+        coverage: ``(R,)`` their coverage in ``(0, 1]``.
+        observed: ``(N, 3)``.
+    """
+    to_observed = nearest_neighbors(rendered, observed).distances[..., 0]
+    forward = (coverage * to_observed).sum() / coverage.sum().clamp_min(1e-9)
+    backward = nearest_neighbors(observed, rendered).distances[..., 0].mean()
+    return forward + backward
 
 
 @dataclass
@@ -124,7 +149,8 @@ def geometric_consistency_loss(
     seed: int | None = None,
     min_points: int = 8,
 ) -> GeometricConsistency:
-    """L_geo: render the posed mesh, lift its depth to points, Chamfer to the observation.
+    """L_geo: render the posed mesh, lift its depth to points, Chamfer to the observation
+    (coverage-weighted: :func:`coverage_weighted_chamfer`).
 
     Args:
         renderer: A :class:`~catpose.render.DepthRenderer` for ``intrinsics``.
@@ -144,9 +170,11 @@ def geometric_consistency_loss(
             f"observed_points must be (N, 3), N > 0; got {tuple(observed_points.shape)}"
         )
     out = renderer.render(camera_vertices, faces, seed=seed, window=window)
-    rendered = lift(out.depth, out.mask, intrinsics, window=out.window)
+    lifted = lift_weighted(out.depth, out.mask, intrinsics, min_coverage=1e-3, window=out.window)
+    rendered = lifted.points
     observed = observed_points.to(rendered.dtype)
     if rendered.shape[0] < min_points:
         fallback = chamfer_distance(camera_vertices.to(observed.dtype), observed)
         return GeometricConsistency(fallback, rendered, True)
-    return GeometricConsistency(chamfer_distance(rendered, observed), rendered, False)
+    loss = coverage_weighted_chamfer(rendered, lifted.weights.to(rendered.dtype), observed)
+    return GeometricConsistency(loss, rendered, False)

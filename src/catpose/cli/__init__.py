@@ -13,7 +13,7 @@ from catpose.errors import CatposeError
 
 __all__ = ["main", "build_parser"]
 
-_VERBS = ("demo", "compare_gradients", "synth", "coarse_pc", "train")
+_VERBS = ("demo", "compare_gradients", "synth", "coarse_pc", "train", "eval", "estimate")
 
 
 def build_parser() -> argparse.ArgumentParser:

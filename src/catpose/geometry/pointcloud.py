@@ -101,7 +101,10 @@ def knn(
     for start in range(0, n, chunk):
         qc = q[:, start : start + chunk].detach()
         d2 = (qc * qc).sum(-1)[..., None] + r_sq[:, None, :] - 2 * qc @ r_detached.transpose(1, 2)
-        indices.append(d2.topk(k, dim=-1, largest=False, sorted=True).indices)
+        if k == 1:  # argmin is several times faster than topk
+            indices.append(d2.argmin(dim=-1, keepdim=True))
+        else:
+            indices.append(d2.topk(k, dim=-1, largest=False, sorted=True).indices)
     idx = (
         torch.cat(indices, dim=1) if indices else torch.zeros((q.shape[0], 0, k), dtype=torch.long)
     )

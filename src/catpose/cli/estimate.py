@@ -1,0 +1,102 @@
+"""``catpose estimate``: poses and sizes of the instances in one depth image."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(verbs: argparse._SubParsersAction) -> None:
+    parser = verbs.add_parser(
+        "estimate",
+        help="estimate pose, metric size and shape of every instance in a depth image",
+        description=(
+            "Back-project the depth inside each instance of --mask, deform and register the "
+            "category template with a trained model, and write the poses as JSON."
+        ),
+    )
+    parser.add_argument(
+        "--depth", type=Path, required=True, help="depth image: 16-bit PNG (mm) or EXR (m)"
+    )
+    parser.add_argument(
+        "--mask", type=Path, required=True, help="instance mask PNG (255 background, ids 1..)"
+    )
+    parser.add_argument(
+        "--intrinsics",
+        default="nocs-real",
+        help="nocs-real, nocs-camera or fx,fy,cx,cy[,width,height]",
+    )
+    parser.add_argument(
+        "--category",
+        required=True,
+        help="category of the instances (bottle, bowl, camera, can, laptop, mug)",
+    )
+    parser.add_argument("--model", type=Path, required=True, help="training run folder (RUN)")
+    parser.add_argument("--out", type=Path, required=True, help="result JSON")
+    parser.add_argument(
+        "--refine", choices=("none", "icp"), default="none", help="ICP refinement (Ours+ICP)"
+    )
+    parser.add_argument("--viz", type=Path, help="also write a box overlay PNG")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+    import torch
+
+    from catpose import backend
+    from catpose.errors import InputError
+    from catpose.geometry import Intrinsics
+    from catpose.io.atomic import atomic_write_text
+    from catpose.io.exr import read_depth_exr
+    from catpose.io.nocs import read_nocs_depth, read_nocs_mask
+    from catpose.pipeline import PoseEstimator
+    from catpose.shapes import category_info
+
+    info = category_info(args.category)
+    depth = (
+        read_depth_exr(args.depth)
+        if args.depth.suffix.lower() == ".exr"
+        else read_nocs_depth(args.depth)
+    )
+    mask = read_nocs_mask(args.mask)
+    text = args.intrinsics.strip()
+    if len(text.split(",")) == 4:  # the image gives the size
+        text = f"{text},{depth.shape[1]},{depth.shape[0]}"
+    intrinsics = Intrinsics.parse(text)
+    if mask.shape != depth.shape:
+        raise InputError(
+            f"mask {args.mask} is {mask.shape[1]}x{mask.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}"
+        )
+    ids = [int(i) for i in np.unique(mask) if i != 255]
+    if not ids:
+        raise InputError(f"{args.mask}: no instance in the mask (all 255)")
+    backend.init()
+    estimator = PoseEstimator.from_checkpoint(args.model, refine=args.refine)
+    results, boxes = [], []
+    for instance in ids:
+        result = estimator.estimate(
+            torch.from_numpy(depth), torch.from_numpy(mask == instance), intrinsics, info.name
+        )
+        results.append({"instance_id": instance, **result.to_dict()})
+        srt, extents = result.box()
+        boxes.append((srt, extents, (0, 220, 0)))
+    from dataclasses import asdict
+
+    atomic_write_text(
+        args.out,
+        json.dumps({"intrinsics": asdict(intrinsics), "instances": results}, indent=1) + "\n",
+    )
+    if args.viz is not None:
+        from catpose.eval.plots import draw_boxes
+
+        draw_boxes(depth, boxes, intrinsics, args.viz)
+    for r in results:
+        print(
+            f"instance {r['instance_id']}: scale {r['scale']:.3f} m, size {np.round(r['size'], 3).tolist()} m, score {r['score']:.2f}"
+        )
+    return 0

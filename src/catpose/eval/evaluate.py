@@ -1,0 +1,181 @@
+"""Run methods over a labelled crop folder and compute the NOCS metrics.
+
+Methods: ``icp`` (the traditional baseline, no model), ``ours`` (DeformNet +
+RegistrationNet), ``ours+icp`` (ours refined by ICP on the rendered visible points),
+``ours+rc`` (test-time render-and-compare with the silhouette-correct Mitsuba renderer),
+``ours+rc-interior`` (Mitsuba, interior gradients only) and ``ours+rc-softras`` (the
+soft rasterizer): the last three show whether silhouette-correct gradients matter at
+test time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from catpose.data import ObjectCropDataset
+from catpose.errors import CatposeError, ConfigError
+from catpose.eval.add_metrics import add, add_s, auc
+from catpose.eval.baselines import icp_baseline
+from catpose.eval.nocs_metrics import (
+    Detection,
+    GroundTruthBox,
+    ap_curves,
+    is_symmetric,
+    summarize,
+)
+from catpose.eval.shape_metrics import shape_chamfer
+from catpose.geometry import Similarity, load_mesh, sample_surface
+from catpose.pipeline import box_pose
+from catpose.shapes import template
+
+__all__ = ["METHODS", "MethodResult", "Evaluation", "evaluate"]
+
+METHODS = ("icp", "ours", "ours+icp", "ours+rc", "ours+rc-interior", "ours+rc-softras")
+_ESTIMATORS = {
+    "ours": ("none", None),
+    "ours+icp": ("icp", None),
+    "ours+rc": ("rc", "mitsuba"),
+    "ours+rc-interior": ("rc", "mitsuba-interior"),
+    "ours+rc-softras": ("rc", "softras"),
+}
+
+
+@dataclass
+class MethodResult:
+    """One method's predictions and timings."""
+
+    detections: list[Detection] = field(default_factory=list)
+    chamfer: dict[str, list[float]] = field(default_factory=dict)
+    template_chamfer: dict[str, list[float]] = field(default_factory=dict)
+    add: list[float] = field(default_factory=list)
+    add_s: list[float] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+    failures: int = 0
+
+
+@dataclass
+class Evaluation:
+    """Everything :func:`evaluate` measured."""
+
+    iou_mode: str
+    truths: list[GroundTruthBox]
+    methods: dict[str, MethodResult]
+    frames: dict[str, dict] = field(default_factory=dict)
+
+    def metrics(self) -> dict:
+        """The ``metrics.json`` mapping (DESIGN's schema, plus ADD/ADD-S AUC, time, failures)."""
+        out = {"iou_mode": self.iou_mode, "instances": len(self.truths), "methods": {}}
+        for name, result in self.methods.items():
+            summary = summarize(ap_curves(result.detections, self.truths, self.iou_mode))
+            for category, values in summary["per_category"].items():
+                values["CD"] = float(np.mean(result.chamfer.get(category, [np.nan])))
+            cds = [v["CD"] for v in summary["per_category"].values() if np.isfinite(v["CD"])]
+            summary["mean"]["CD"] = float(np.mean(cds)) if cds else float("nan")
+            summary["mean"]["ADD_AUC"] = auc(result.add)
+            summary["mean"]["ADDS_AUC"] = auc(result.add_s)
+            summary["seconds_per_object"] = (
+                float(np.mean(result.seconds)) if result.seconds else 0.0
+            )
+            summary["failures"] = result.failures
+            summary["template_CD"] = {
+                c: float(np.mean(v)) for c, v in result.template_chamfer.items() if v
+            }
+            out["methods"][name] = summary
+        return out
+
+
+def evaluate(
+    data: Path,
+    model: Path | None = None,
+    methods: tuple[str, ...] = METHODS,
+    iou_mode: str = "correct",
+    max_items: int = 0,
+    num_points: int = 1024,
+    progress: bool = True,
+) -> Evaluation:
+    """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
+
+    Raises:
+        ConfigError: an unknown method, or a learned method without ``model``.
+    """
+    from tqdm import tqdm
+
+    unknown = set(methods) - set(METHODS)
+    if unknown:
+        raise ConfigError(
+            f"unknown method(s) {', '.join(sorted(unknown))}; choose from {', '.join(METHODS)}"
+        )
+    learned = [m for m in methods if m != "icp"]
+    estimators = {}
+    if learned:
+        if model is None:
+            raise ConfigError(f"methods {', '.join(learned)} need --model RUN")
+        from catpose.pipeline import PoseEstimator
+
+        for name in learned:
+            refine, renderer = _ESTIMATORS[name]
+            estimators[name] = PoseEstimator.from_checkpoint(
+                model, refine=refine, renderer=renderer
+            )
+        num_points = next(iter(estimators.values())).config.data.num_points
+    dataset = ObjectCropDataset(data, num_points=num_points, ground_truth=True, seed=0)
+    count = min(len(dataset), max_items) if max_items else len(dataset)
+    evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods})
+    meshes: dict[str, object] = {}
+    for index in tqdm(range(count), desc="eval", disable=not progress, dynamic_ncols=True):
+        item = dataset[index]
+        truth = item["ground_truth"]
+        category, frame = item["category"], item["frame"]
+        truth_sim = Similarity.from_matrix(truth.sRT)
+        box_size = (truth.size / truth_sim.scale).numpy()
+        evaluation.truths.append(
+            GroundTruthBox(frame, category, truth.sRT.numpy(), box_size, truth.handle_visible)
+        )
+        evaluation.frames.setdefault(frame, {"intrinsics": item["intrinsics"], "instances": []})
+        if truth.mesh not in meshes:
+            path = Path(truth.mesh)
+            meshes[truth.mesh] = load_mesh(path if path.is_absolute() else dataset.root / path)
+        true_mesh = meshes[truth.mesh]
+        model_points = sample_surface(
+            true_mesh.vertices.double(), true_mesh.faces, 512, torch.Generator().manual_seed(index)
+        ).numpy()
+        points = item["points"].double()
+        for name in methods:
+            result = evaluation.methods[name]
+            start = time.perf_counter()
+            try:
+                if name == "icp":
+                    mesh = template(category)
+                    pose = icp_baseline(mesh, points)
+                    score = 1.0
+                else:
+                    estimate = estimators[name].estimate_points(
+                        points, item["intrinsics"], category, seed=index
+                    )
+                    mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
+            except CatposeError:
+                result.failures += 1
+                result.seconds.append(time.perf_counter() - start)
+                continue
+            result.seconds.append(time.perf_counter() - start)
+            srt, extents = box_pose(pose, mesh)
+            result.detections.append(Detection(frame, category, srt, extents, score))
+            result.chamfer.setdefault(category, []).append(
+                shape_chamfer(mesh, true_mesh, 2048, index)
+            )
+            result.template_chamfer.setdefault(category, []).append(
+                shape_chamfer(template(category), true_mesh, 2048, index)
+            )
+            predicted = pose.matrix().double().numpy()
+            result.add.append(add(model_points * 1.0, predicted, truth.sRT.numpy()))
+            result.add_s.append(add_s(model_points, predicted, truth.sRT.numpy()))
+            evaluation.frames[frame]["instances"].append(
+                {"method": name, "srt": srt, "extents": extents, "truth_srt": truth.sRT.numpy(), "truth_extents": box_size,
+                 "symmetric": is_symmetric(category, truth.handle_visible)}
+            )  # fmt: skip
+    return evaluation

@@ -1,0 +1,125 @@
+"""``catpose eval`` outputs: ``metrics.json``, ``report.md``, ``mAP.png``, overlays."""
+
+from __future__ import annotations
+
+import json
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+from catpose.eval.nocs_metrics import SUMMARY_METRICS, ap_curves
+from catpose.io.atomic import atomic_write_text, ensure_directory
+
+__all__ = ["write_report", "summary_table"]
+
+
+def _fmt(value: float) -> str:
+    return "–" if value is None or not np.isfinite(value) else f"{value:.1f}"
+
+
+def summary_table(metrics: dict) -> str:
+    """The NOCS table (mAP %, mean over the classes) as Markdown."""
+    head = ["method", *SUMMARY_METRICS, "CD (x1e-3)", "ADD-S AUC", "s/object", "failures"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, m in metrics["methods"].items():
+        row = [name, *(_fmt(m["mean"][k]) for k in SUMMARY_METRICS), f"{m['mean']['CD']:.2f}",
+               _fmt(m["mean"]["ADDS_AUC"]), f"{m['seconds_per_object']:.2f}", str(m["failures"])]  # fmt: skip
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def _shape_table(metrics: dict) -> str:
+    lines = ["| method | category | template CD | deformed CD |", "|---|---|---|---|"]
+    for name, m in metrics["methods"].items():
+        for category, values in m["per_category"].items():
+            tpl = m["template_CD"].get(category, float("nan"))
+            lines.append(f"| {name} | {category} | {tpl:.2f} | {values['CD']:.2f} |")
+    return "\n".join(lines)
+
+
+def _per_category_table(metrics: dict) -> str:
+    head = ["method", "category", *SUMMARY_METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, m in metrics["methods"].items():
+        for category, values in m["per_category"].items():
+            lines.append(
+                "| "
+                + " | ".join([name, category, *(_fmt(values[k]) for k in SUMMARY_METRICS)])
+                + " |"
+            )
+    return "\n".join(lines)
+
+
+def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays: int = 4) -> dict:
+    """Write ``metrics.json``, ``report.md``, ``mAP.png`` (+ ``mAP_<method>.png``) and
+    ``overlays/*.png`` (prediction green, ground truth white) into ``out``."""
+    from catpose.eval.plots import draw_boxes, plot_ap_curves
+    from catpose.io.nocs import read_frame_depth
+
+    out = ensure_directory(out)
+    metrics = evaluation.metrics()
+    atomic_write_text(out / "metrics.json", json.dumps(_finite(metrics), indent=1) + "\n")
+    main = "ours" if "ours" in evaluation.methods else next(iter(evaluation.methods))
+    for name, result in evaluation.methods.items():
+        curves = ap_curves(result.detections, evaluation.truths, evaluation.iou_mode)
+        plot_ap_curves(
+            curves,
+            out / ("mAP.png" if name == main else f"mAP_{name.replace('+', '_')}.png"),
+            title=name,
+        )
+    overlay_dir = ensure_directory(out / "overlays")
+    for frame, record in list(evaluation.frames.items())[:overlays]:
+        folder, name = (data / frame).parent, Path(frame).name
+        try:
+            depth = read_frame_depth(folder, name)
+        except Exception:  # noqa: BLE001 - overlays are a courtesy
+            continue
+        boxes = []
+        for inst in record["instances"]:
+            if inst["method"] == main:
+                boxes.append((inst["truth_srt"], inst["truth_extents"], (255, 255, 255)))
+                boxes.append((inst["srt"], inst["extents"], (0, 220, 0)))
+        draw_boxes(
+            depth,
+            boxes,
+            record["intrinsics"],
+            overlay_dir / f"{frame.replace('/', '_')}_{main.replace('+', '_')}.png",
+        )
+    text = [
+        f"# catpose evaluation ({date.today().isoformat()})",
+        "",
+        f"Data: `{data}` ({metrics['instances']} instances); model: `{model}`; IoU mode: **{evaluation.iou_mode}**"
+        + (
+            " (the reference code's axis behaviour, comparable with published tables)"
+            if evaluation.iou_mode == "legacy"
+            else " (per-axis extents)"
+        ),
+        "",
+        "## NOCS metrics (mAP %, mean over classes)",
+        "",
+        summary_table(metrics),
+        "",
+        "## Per category",
+        "",
+        _per_category_table(metrics),
+        "",
+        "## Shape: Chamfer distance x1e-3 to the true instance (normalised frame)",
+        "",
+        _shape_table(metrics),
+        "",
+        f"Figures: `mAP.png` ({main}), overlays in `overlays/` (prediction green, ground truth white).",
+        "",
+    ]
+    atomic_write_text(out / "report.md", "\n".join(text))
+    return metrics
+
+
+def _finite(value):
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value

@@ -1,0 +1,258 @@
+"""Inference: depth + mask + intrinsics + category -> pose, metric size and shape.
+
+``PoseEstimator.from_checkpoint(RUN)`` loads the two trained stages (the registration
+checkpoint carries the frozen DeformNet it was trained with). ``estimate`` deforms
+the category template to the observed points, registers it (test-time groups),
+optionally refines with ICP on the rendered visible points (Ours+ICP), and scores
+the result by its geometric consistency with the observation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from catpose.errors import ConfigError, DegenerateInputError, InputError
+from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject, sample_surface
+from catpose.models import DeformNet, RegistrationNet
+from catpose.shapes import category_info, template
+
+__all__ = ["REFINEMENTS", "PoseResult", "PoseEstimator", "box_pose"]
+
+REFINEMENTS = ("none", "icp", "rc")
+"""Refinements after registration: none, ICP on the rendered visible points (Ours+ICP),
+render-and-compare with the estimator's renderer (:mod:`catpose.eval.refine`)."""
+
+
+def box_pose(similarity: Similarity, mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
+    """The NOCS-style box of a posed mesh: the 4x4 sRT of its bounding-box centre and
+    the box extents in the (scaled) object frame."""
+    vertices = mesh.vertices.double()
+    low, high = vertices.amin(0), vertices.amax(0)
+    centre = (low + high) / 2
+    s = similarity.to(torch.float64)
+    matrix = s.matrix().clone()
+    matrix[:3, 3] = s.apply(centre[None])[0]
+    return matrix.numpy(), (high - low).numpy()
+
+
+@dataclass(frozen=True)
+class PoseResult:
+    """One estimated instance.
+
+    Attributes:
+        similarity: Object (normalised frame) -> camera, metres.
+        size: ``(3,)`` metric extents of the deformed mesh.
+        mesh: The deformed template, normalised object frame.
+        score: Confidence in ``(0, 1]``: ``exp(-rms / 1 cm)`` of the rendered-vs-observed
+            Chamfer (1 when nothing could be rendered to compare: see ``visible``).
+        category: The category.
+        visible: Points lifted from the rendered pose (camera frame).
+    """
+
+    similarity: Similarity
+    size: torch.Tensor
+    mesh: TriangleMesh
+    score: float
+    category: str
+    visible: torch.Tensor
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(sRT 4x4, box extents before scale)`` for the NOCS metrics."""
+        return box_pose(self.similarity, self.mesh)
+
+    def to_dict(self) -> dict:
+        srt, extents = self.box()
+        return {
+            "category": self.category,
+            "sRT": self.similarity.matrix().double().tolist(),
+            "box_sRT": srt.tolist(),
+            "box_extents": extents.tolist(),
+            "size": self.size.tolist(),
+            "scale": float(self.similarity.scale),
+            "score": self.score,
+        }
+
+
+class PoseEstimator:
+    """Pose, size and shape of category instances from depth.
+
+    Args:
+        deform_net: Trained DeformNet.
+        registration_net: Trained RegistrationNet.
+        config: The run's :class:`~catpose.train.config.TrainConfig`.
+        refine: One of :data:`REFINEMENTS`.
+        renderer: Renderer name for scoring, ICP and render-and-compare (default: the
+            recipe's).
+    """
+
+    def __init__(
+        self,
+        deform_net: DeformNet,
+        registration_net: RegistrationNet,
+        config,
+        refine: str = "none",
+        renderer: str | None = None,
+    ):
+        if refine not in REFINEMENTS:
+            raise ConfigError(f"refine must be one of {', '.join(REFINEMENTS)}, got {refine!r}")
+        self.deform_net = deform_net.eval()
+        self.registration_net = registration_net.eval()
+        self.config, self.refine = config, refine
+        self.renderer_name = renderer or config.register.render.renderer
+        self._crops: dict[Intrinsics, object] = {}
+
+    @classmethod
+    def from_checkpoint(
+        cls, run: str | Path, refine: str = "none", renderer: str | None = None
+    ) -> PoseEstimator:
+        """Load ``RUN/register/best.ckpt`` (or a checkpoint file given directly)."""
+        from catpose.train.checkpoints import load_checkpoint
+        from catpose.train.config import TrainConfig, config_from_dict
+
+        path = Path(run)
+        if path.is_dir():
+            path = (
+                path
+                / "register"
+                / ("best.ckpt" if (path / "register" / "best.ckpt").is_file() else "last.ckpt")
+            )
+        state = load_checkpoint(path, "register")
+        config = config_from_dict(TrainConfig, state["config"])
+        deform = DeformNet(config.deform.model)
+        registration = RegistrationNet(config.register.model)
+        try:
+            deform.load_state_dict(state["deform_model"])
+            registration.load_state_dict(state["model"])
+        except (KeyError, RuntimeError) as exc:
+            raise ConfigError(
+                f"{path}: checkpoint does not fit the networks of its config ({exc})"
+            ) from None
+        return cls(deform, registration, config, refine, renderer)
+
+    def _crop_renderer(self, intrinsics: Intrinsics):
+        from catpose.render.crops import ObjectCropRenderer, make_renderer
+
+        if intrinsics not in self._crops:
+            render = self.config.register.render
+            name = self.renderer_name
+            self._crops[intrinsics] = ObjectCropRenderer(
+                intrinsics,
+                lambda k: (
+                    make_renderer(name, k, spp=render.spp)
+                    if name.startswith("mitsuba")
+                    else make_renderer(name, k)
+                ),
+                window=render.window,
+                margin=render.margin,
+            )
+        return self._crops[intrinsics]
+
+    def visible_points(
+        self,
+        similarity: Similarity,
+        mesh: TriangleMesh,
+        observed: torch.Tensor,
+        intrinsics: Intrinsics,
+    ) -> torch.Tensor:
+        """Camera-frame points lifted from the rendered depth of the posed mesh."""
+        from catpose.render.lift import lift
+
+        renderer, camera, window = self._crop_renderer(intrinsics).prepare(observed)
+        with torch.no_grad():
+            out = renderer.render(
+                similarity.apply(mesh.vertices.to(similarity.dtype)),
+                mesh.faces,
+                seed=0,
+                window=window,
+            )
+            return lift(out.depth, out.mask, camera, window=out.window)
+
+    @torch.no_grad()
+    def estimate_points(
+        self, observed: torch.Tensor, intrinsics: Intrinsics, category: str, seed: int = 0
+    ) -> PoseResult:
+        """Estimate from ``(N, 3)`` observed camera-frame points (already masked)."""
+        info = category_info(category)
+        n = self.config.data.num_points
+        if observed.shape[0] < 8:
+            raise DegenerateInputError(
+                f"only {observed.shape[0]} valid points on the object; at least 8 are needed"
+            )
+        generator = torch.Generator().manual_seed(seed)
+        choice = (
+            torch.randint(observed.shape[0], (n,), generator=generator)
+            if observed.shape[0] < n
+            else torch.randperm(observed.shape[0], generator=generator)[:n]
+        )
+        points = observed[choice].float()[None]
+        tpl = template(info.name)
+        vertices = tpl.vertices.float()[None]
+        deformed = vertices + self.deform_net(vertices, points)
+        mesh = TriangleMesh(deformed[0].double(), tpl.faces)
+        mesh_points = sample_surface(
+            deformed, tpl.faces, self.config.register.mesh_points, generator
+        )
+        result = self.registration_net(mesh_points, points, generator=generator)
+        if not bool(result.valid[0]):
+            raise DegenerateInputError("registration found no well-posed correspondence group")
+        similarity = result.similarity[0].to(torch.float64)
+        visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
+        if self.refine == "icp":
+            from catpose.eval.baselines import refine_with_icp
+
+            similarity = refine_with_icp(similarity, visible, observed.double())
+            visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
+        elif self.refine == "rc":
+            from catpose.eval.refine import render_and_compare
+
+            with torch.enable_grad():
+                refined = render_and_compare(
+                    similarity, mesh, observed, self._crop_renderer(intrinsics), seed=seed
+                )
+            similarity = refined.similarity
+            visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
+        score = 1.0
+        if visible.shape[0] >= 8:
+            from catpose.geometry import chamfer_distance
+
+            rms = math.sqrt(float(chamfer_distance(visible, observed.double())))
+            score = math.exp(-rms / 0.01)
+        extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
+        return PoseResult(
+            similarity, float(similarity.scale) * extents, mesh, score, info.name, visible
+        )
+
+    def estimate(
+        self,
+        depth: torch.Tensor,
+        mask: torch.Tensor,
+        intrinsics: Intrinsics,
+        category: str,
+        seed: int = 0,
+    ) -> PoseResult:
+        """Estimate one instance.
+
+        Args:
+            depth: ``(H, W)`` z-depth in metres (0 = no data).
+            mask: ``(H, W)`` boolean instance mask.
+            intrinsics: The camera (its size must match the images).
+            category: One of :data:`catpose.shapes.CATEGORIES`.
+
+        Raises:
+            InputError: mismatched shapes, bad depth values, unknown category.
+            DegenerateInputError: too few valid points, or no well-posed registration.
+        """
+        depth = torch.as_tensor(depth)
+        mask = torch.as_tensor(mask).bool()
+        intrinsics.check_image(depth, "depth")
+        if mask.shape != depth.shape:
+            raise InputError(f"mask has shape {tuple(mask.shape)}, depth {tuple(depth.shape)}")
+        if not torch.isfinite(depth).all() or bool((depth < 0).any()):
+            raise InputError("depth has NaN, infinite or negative values (0 marks missing data)")
+        observed = backproject(depth.double(), intrinsics, mask)
+        return self.estimate_points(observed, intrinsics, category, seed)

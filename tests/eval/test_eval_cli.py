@@ -1,0 +1,115 @@
+"""``catpose eval`` and ``catpose estimate`` end to end on a tiny dataset and model."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from PIL import Image
+
+from catpose.cli import main
+from catpose.eval.nocs_metrics import SUMMARY_METRICS
+
+SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evalcli")
+    spec = root / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"views": 2, "intrinsics": "150.0,148.0,63.3,47.6,128,96",
+                                    "sensor": "clean", "distance": [0.6, 0.8], "categories": ["mug", "can"]}))  # fmt: skip
+    data, run = root / "d", root / "run"
+    assert (
+        main(["synth", "--spec", str(spec), "--out", str(data), "--num-scenes", "3", "--quiet"])
+        == 0
+    )
+    assert main(["coarse-pc", "--data", str(data), "--views", "4", "--quiet"]) == 0
+    common = ["--config", str(SMOKE), "--data", str(data), "--out", str(run), "--quiet",
+              "--set", "deform.optim.epochs=1", "--set", "register.optim.epochs=1"]  # fmt: skip
+    assert main(["train", "deform", *common]) == 0
+    assert main(["train", "register", *common, "--deform", str(run / "deform" / "last.ckpt")]) == 0
+    return data, run
+
+
+def test_eval_writes_the_report_with_the_schema(trained, tmp_path, capsys):
+    data, run = trained
+    out = tmp_path / "report"
+    assert (
+        main(
+            [
+                "eval",
+                "--data",
+                str(data),
+                "--model",
+                str(run),
+                "--out",
+                str(out),
+                "--methods",
+                "ours,ours+icp,icp",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["iou_mode"] == "correct"
+    assert set(metrics["methods"]) == {"ours", "ours+icp", "icp"}
+    for result in metrics["methods"].values():
+        assert set(SUMMARY_METRICS) | {"CD"} <= set(result["mean"])
+        for values in result["per_category"].values():
+            assert set(SUMMARY_METRICS) | {"CD"} <= set(values)
+            assert all(v is None or 0 <= v <= 100 for k, v in values.items() if k != "CD")
+    report = (out / "report.md").read_text()
+    assert "| method | IoU25 |" in report and "template CD" in report
+    assert Image.open(out / "mAP.png").size[0] > 500
+    assert list((out / "overlays").glob("*.png"))
+    assert "ours+icp" in capsys.readouterr().out
+
+
+def test_eval_icp_needs_no_model_and_learned_methods_do(trained, tmp_path, capsys):
+    data, _ = trained
+    assert (
+        main(
+            [
+                "eval",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "r"),
+                "--methods",
+                "icp",
+                "--quiet",
+                "--max-items",
+                "3",
+            ]
+        )
+        == 0
+    )
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["instances"] == 3
+    assert (
+        main(["eval", "--data", str(data), "--out", str(tmp_path / "r2"), "--methods", "ours"]) == 2
+    )
+    assert "need --model" in capsys.readouterr().err
+
+
+def test_estimate_writes_every_instance_and_rejects_a_wrong_camera(trained, tmp_path, capsys):
+    data, run = trained
+    out = tmp_path / "result.json"
+    code = main(["estimate", "--depth", str(data / "0000_depth.png"), "--mask", str(data / "0000_mask.png"),
+                 "--intrinsics", "150.0,148.0,63.3,47.6", "--category", "mug", "--model", str(run),
+                 "--out", str(out), "--viz", str(tmp_path / "viz.png")])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    result = json.loads(out.read_text())
+    mask = np.asarray(Image.open(data / "0000_mask.png"))
+    assert {r["instance_id"] for r in result["instances"]} == set(np.unique(mask).tolist()) - {255}
+    for r in result["instances"]:
+        assert np.allclose(np.asarray(r["sRT"])[3], [0, 0, 0, 1]) and r["scale"] > 0
+    assert (tmp_path / "viz.png").is_file()
+    code = main(["estimate", "--depth", str(data / "0000_depth.png"), "--mask", str(data / "0000_mask.png"),
+                 "--intrinsics", "nocs-real", "--category", "mug", "--model", str(run), "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert (
+        code == 2 and "intrinsics describe a 480x640" in err and len(err.strip().splitlines()) == 1
+    )
