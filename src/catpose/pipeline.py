@@ -174,9 +174,25 @@ class PoseEstimator:
 
     @torch.no_grad()
     def estimate_points(
-        self, observed: torch.Tensor, intrinsics: Intrinsics, category: str, seed: int = 0
+        self,
+        observed: torch.Tensor,
+        intrinsics: Intrinsics,
+        category: str,
+        seed: int = 0,
+        template_mesh: TriangleMesh | None = None,
+        deform: bool = True,
     ) -> PoseResult:
-        """Estimate from ``(N, 3)`` observed camera-frame points (already masked)."""
+        """Estimate from ``(N, 3)`` observed camera-frame points (already masked).
+
+        Args:
+            observed: ``(N, 3)`` camera-frame points.
+            intrinsics: The camera.
+            category: The category (its template unless ``template_mesh`` is given).
+            seed: Seed of the point sampling and of the correspondence groups.
+            template_mesh: A template to use instead of the category's (the instance-level
+                protocol: a perturbed copy of the instance's own mesh).
+            deform: False skips DeformNet (the "no deformation" ablation).
+        """
         info = category_info(category)
         n = self.config.data.num_points
         if observed.shape[0] < 8:
@@ -190,9 +206,9 @@ class PoseEstimator:
             else torch.randperm(observed.shape[0], generator=generator)[:n]
         )
         points = observed[choice].float()[None]
-        tpl = template(info.name)
+        tpl = template(info.name) if template_mesh is None else template_mesh
         vertices = tpl.vertices.float()[None]
-        deformed = vertices + self.deform_net(vertices, points)
+        deformed = vertices + self.deform_net(vertices, points) if deform else vertices
         mesh = TriangleMesh(deformed[0].double(), tpl.faces)
         mesh_points = sample_surface(
             deformed, tpl.faces, self.config.register.mesh_points, generator

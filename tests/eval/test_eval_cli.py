@@ -113,3 +113,30 @@ def test_estimate_writes_every_instance_and_rejects_a_wrong_camera(trained, tmp_
     assert (
         code == 2 and "intrinsics describe a 480x640" in err and len(err.strip().splitlines()) == 1
     )
+
+
+def test_instance_protocol_uses_the_instances_own_mesh(trained, tmp_path):
+    data, _ = trained
+    exact, perturbed = tmp_path / "exact", tmp_path / "perturbed"
+    common = [
+        "eval",
+        "--data",
+        str(data),
+        "--methods",
+        "icp",
+        "--protocol",
+        "instance",
+        "--quiet",
+        "--max-items",
+        "4",
+    ]
+    assert main([*common, "--out", str(exact), "--cage-strength", "0"]) == 0
+    assert main([*common, "--out", str(perturbed), "--cage-strength", "0.2"]) == 0
+    m0 = json.loads((exact / "metrics.json").read_text())
+    m1 = json.loads((perturbed / "metrics.json").read_text())
+    assert m0["protocol"] == "instance"
+    cd0 = list(m0["methods"]["icp"]["template_CD"].values())
+    cd1 = list(m1["methods"]["icp"]["template_CD"].values())
+    assert max(cd0) < 1.0  # the unperturbed instance itself: sampling noise only (x1e-3)
+    assert min(cd1) > max(cd0)  # the box cage moves the surface
+    assert 0 <= m0["methods"]["icp"]["mean"]["ADD_AUC"] <= 100

@@ -32,6 +32,15 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--max-items", type=int, default=0, help="evaluate at most this many instances (0: all)"
     )
+    parser.add_argument(
+        "--protocol", choices=("category", "instance"), default="category",
+        help="category: category templates; instance: each instance's own mesh perturbed by a "
+        "box-cage deformation as template (the paper's YCB-Video protocol)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--cage-strength", type=float, default=0.1,
+        help="instance protocol: box-cage corner displacement, fraction of the extent (default 0.1)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -52,9 +61,12 @@ def run(args: argparse.Namespace) -> int:
         from catpose import backend
 
         backend.init()
+    if args.cage_strength < 0:
+        raise InputError("--cage-strength must be >= 0")
     evaluation = evaluate(
-        args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet
-    )
+        args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet,
+        protocol=args.protocol, cage_strength=args.cage_strength,
+    )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))
     print(f"report: {args.out / 'report.md'}")

@@ -81,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
     context = init_distributed()
     threads = config.threads or max(1, (os.cpu_count() or 1) // context.world_size)
     torch.set_num_threads(threads)
-    if args.stage == "register":
-        backend.init(threads=threads)
+    if args.stage == "register":  # with CUDA, Mitsuba's CUDA variant unless told otherwise
+        cuda = context.device.type == "cuda" and not os.environ.get("CATPOSE_VARIANT")
+        backend.init(variant="auto" if cuda else None, threads=threads)
     torch.manual_seed(config.seed)
     train, val = training_datasets(config, args.data, args.val)
     if args.stage == "deform":

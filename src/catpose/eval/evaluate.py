@@ -5,7 +5,12 @@ RegistrationNet), ``ours+icp`` (ours refined by ICP on the rendered visible poin
 ``ours+rc`` (test-time render-and-compare with the silhouette-correct Mitsuba renderer),
 ``ours+rc-interior`` (Mitsuba, interior gradients only) and ``ours+rc-softras`` (the
 soft rasterizer): the last three show whether silhouette-correct gradients matter at
-test time.
+test time. ``ours-nodef`` registers the undeformed template (the paper's "no
+deformation" ablation, same model).
+
+Protocols: ``category`` (the category template) and ``instance`` (the paper's YCB-Video
+experiment: the template is the instance's own mesh perturbed by a box-cage deformation
+and normalised to unit bounding-box diagonal; report shape CD and ADD(-S) AUC).
 """
 
 from __future__ import annotations
@@ -33,11 +38,34 @@ from catpose.geometry import Similarity, load_mesh, sample_surface
 from catpose.pipeline import box_pose
 from catpose.shapes import template
 
-__all__ = ["METHODS", "MethodResult", "Evaluation", "evaluate"]
+__all__ = ["METHODS", "PROTOCOLS", "MethodResult", "Evaluation", "evaluate"]
 
-METHODS = ("icp", "ours", "ours+icp", "ours+rc", "ours+rc-interior", "ours+rc-softras")
+
+def _perturbed_instance(mesh, key: str, strength: float):
+    """The instance protocol's template: a box-cage perturbed copy of the instance mesh,
+    normalised to unit bounding-box diagonal (seeded by the mesh name: stable per instance)."""
+    import zlib
+
+    from catpose.geometry import TriangleMesh, box_cage_deform, normalize_to_unit_diagonal
+
+    generator = torch.Generator().manual_seed(zlib.crc32(key.encode()))
+    moved = box_cage_deform(mesh.vertices.double(), strength, generator)
+    return TriangleMesh(normalize_to_unit_diagonal(moved)[0], mesh.faces)
+
+
+METHODS = (
+    "icp",
+    "ours",
+    "ours+icp",
+    "ours+rc",
+    "ours+rc-interior",
+    "ours+rc-softras",
+    "ours-nodef",
+)
+PROTOCOLS = ("category", "instance")
 _ESTIMATORS = {
     "ours": ("none", None),
+    "ours-nodef": ("none", None),
     "ours+icp": ("icp", None),
     "ours+rc": ("rc", "mitsuba"),
     "ours+rc-interior": ("rc", "mitsuba-interior"),
@@ -66,10 +94,16 @@ class Evaluation:
     truths: list[GroundTruthBox]
     methods: dict[str, MethodResult]
     frames: dict[str, dict] = field(default_factory=dict)
+    protocol: str = "category"
 
     def metrics(self) -> dict:
         """The ``metrics.json`` mapping (DESIGN's schema, plus ADD/ADD-S AUC, time, failures)."""
-        out = {"iou_mode": self.iou_mode, "instances": len(self.truths), "methods": {}}
+        out = {
+            "iou_mode": self.iou_mode,
+            "protocol": self.protocol,
+            "instances": len(self.truths),
+            "methods": {},
+        }
         for name, result in self.methods.items():
             summary = summarize(ap_curves(result.detections, self.truths, self.iou_mode))
             for category, values in summary["per_category"].items():
@@ -97,6 +131,8 @@ def evaluate(
     max_items: int = 0,
     num_points: int = 1024,
     progress: bool = True,
+    protocol: str = "category",
+    cage_strength: float = 0.1,
 ) -> Evaluation:
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
 
@@ -105,6 +141,8 @@ def evaluate(
     """
     from tqdm import tqdm
 
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     unknown = set(methods) - set(METHODS)
     if unknown:
         raise ConfigError(
@@ -125,7 +163,7 @@ def evaluate(
         num_points = next(iter(estimators.values())).config.data.num_points
     dataset = ObjectCropDataset(data, num_points=num_points, ground_truth=True, seed=0)
     count = min(len(dataset), max_items) if max_items else len(dataset)
-    evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods})
+    evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol)
     meshes: dict[str, object] = {}
     for index in tqdm(range(count), desc="eval", disable=not progress, dynamic_ncols=True):
         item = dataset[index]
@@ -145,18 +183,22 @@ def evaluate(
             true_mesh.vertices.double(), true_mesh.faces, 512, torch.Generator().manual_seed(index)
         ).numpy()
         points = item["points"].double()
+        base = template(category)
+        if protocol == "instance":
+            base = _perturbed_instance(true_mesh, truth.mesh, cage_strength)
         for name in methods:
             result = evaluation.methods[name]
             start = time.perf_counter()
             try:
                 if name == "icp":
-                    mesh = template(category)
+                    mesh = base
                     pose = icp_baseline(mesh, points)
                     score = 1.0
                 else:
                     estimate = estimators[name].estimate_points(
-                        points, item["intrinsics"], category, seed=index
-                    )
+                        points, item["intrinsics"], category, seed=index,
+                        template_mesh=base, deform=name != "ours-nodef",
+                    )  # fmt: skip
                     mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
             except CatposeError:
                 result.failures += 1
@@ -169,7 +211,7 @@ def evaluate(
                 shape_chamfer(mesh, true_mesh, 2048, index)
             )
             result.template_chamfer.setdefault(category, []).append(
-                shape_chamfer(template(category), true_mesh, 2048, index)
+                shape_chamfer(base, true_mesh, 2048, index)
             )
             predicted = pose.matrix().double().numpy()
             result.add.append(add(model_points * 1.0, predicted, truth.sRT.numpy()))

@@ -20,11 +20,20 @@ def _fmt(value: float) -> str:
 
 def summary_table(metrics: dict) -> str:
     """The NOCS table (mAP %, mean over the classes) as Markdown."""
-    head = ["method", *SUMMARY_METRICS, "CD (x1e-3)", "ADD-S AUC", "s/object", "failures"]
+    head = [
+        "method",
+        *SUMMARY_METRICS,
+        "CD (x1e-3)",
+        "ADD AUC",
+        "ADD-S AUC",
+        "s/object",
+        "failures",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, m in metrics["methods"].items():
         row = [name, *(_fmt(m["mean"][k]) for k in SUMMARY_METRICS), f"{m['mean']['CD']:.2f}",
-               _fmt(m["mean"]["ADDS_AUC"]), f"{m['seconds_per_object']:.2f}", str(m["failures"])]  # fmt: skip
+               _fmt(m["mean"]["ADD_AUC"]), _fmt(m["mean"]["ADDS_AUC"]),
+               f"{m['seconds_per_object']:.2f}", str(m["failures"])]  # fmt: skip
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -89,7 +98,8 @@ def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays
     text = [
         f"# catpose evaluation ({date.today().isoformat()})",
         "",
-        f"Data: `{data}` ({metrics['instances']} instances); model: `{model}`; IoU mode: **{evaluation.iou_mode}**"
+        f"Data: `{data}` ({metrics['instances']} instances); model: `{model}`; protocol: "
+        f"**{evaluation.protocol}**; IoU mode: **{evaluation.iou_mode}**"
         + (
             " (the reference code's axis behaviour, comparable with published tables)"
             if evaluation.iou_mode == "legacy"

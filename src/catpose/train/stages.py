@@ -31,6 +31,7 @@ from catpose.geometry import (
     uniform_laplacian,
 )
 from catpose.losses import (
+    GeometricConsistency,
     chamfer_loss,
     geometric_consistency_loss,
     mesh_laplacian_loss,
@@ -46,6 +47,14 @@ __all__ = ["DeformStage", "RegisterStage", "step_generator", "load_deform_net"]
 
 
 CPU = torch.device("cpu")
+
+
+def _render_device() -> torch.device:
+    from catpose import backend
+
+    info = backend.info()
+    cuda = info is not None and info.variant.startswith("cuda")
+    return torch.device("cuda") if cuda else CPU
 
 
 def step_generator(seed: int, step: int, stream: int = 0) -> torch.Generator:
@@ -271,10 +280,15 @@ class RegisterStage:
         self, similarity: Similarity, deformed: torch.Tensor, faces, points, intrinsics, seed
     ):
         crop = self.crop_renderer(intrinsics)
+        device = _render_device()  # Mitsuba's LLVM variant takes CPU tensors, CUDA's GPU ones
+        points = points.to(device)
         renderer, camera, window = crop.prepare(points)
-        camera_vertices = similarity.apply(deformed)
-        return geometric_consistency_loss(
-            renderer, camera_vertices, faces, points, camera, window=window, seed=seed
+        camera_vertices = similarity.apply(deformed).to(device)
+        result = geometric_consistency_loss(
+            renderer, camera_vertices, faces.to(device), points, camera, window=window, seed=seed
+        )
+        return GeometricConsistency(
+            result.loss.to(self.device), result.rendered_points, result.empty
         )
 
     def loss(self, batch: dict, step: int) -> tuple[torch.Tensor, dict[str, float]]:
