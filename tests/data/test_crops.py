@@ -166,3 +166,70 @@ def _intr(synth_dir):
     from catpose.geometry import Intrinsics
 
     return Intrinsics(**json.loads(next(synth_dir.glob("*_gt.json")).read_text())["intrinsics"])
+
+
+def _as_bop(synth_dir, out):
+    """Rewrite a catpose synth folder as one BOP scene: models in mm, poses model->camera."""
+    import json
+
+    from catpose.io.images import read_png, write_png
+
+    scene, models = out / "test" / "000001", out / "models"
+    (scene / "depth").mkdir(parents=True)
+    (scene / "mask_visib").mkdir()
+    models.mkdir()
+    cameras, truths, categories = {}, {}, {}
+    for image_id, path in enumerate(sorted(synth_dir.glob("*_gt.json"))):
+        name = path.name[: -len("_gt.json")]
+        gt = json.loads(path.read_text())
+        k = gt["intrinsics"]
+        cameras[str(image_id)] = {
+            "cam_K": [k["fx"], 0, k["cx"], 0, k["fy"], k["cy"], 0, 0, 1],
+            "depth_scale": 1.0,
+        }
+        write_png(
+            scene / "depth" / f"{image_id:06d}.png", read_png(synth_dir / f"{name}_depth.png")
+        )
+        mask = read_png(synth_dir / f"{name}_mask.png")
+        entries = []
+        for index, inst in enumerate(gt["instances"]):
+            sim = Similarity.from_matrix(torch.tensor(inst["sRT"], dtype=torch.float64))
+            obj_id = int(Path(inst["mesh"]).stem.split("obj")[-1]) + 100 * int(
+                Path(inst["mesh"]).stem[5:9]
+            )
+            mesh = load_mesh(synth_dir / inst["mesh"], dtype=torch.float64)
+            model = trimesh.Trimesh(
+                (mesh.vertices * sim.scale * 1000).numpy(), mesh.faces.numpy(), process=False
+            )
+            model.export(models / f"obj_{obj_id:06d}.ply")
+            categories[obj_id] = inst["category"]
+            entries.append({"obj_id": obj_id, "cam_R_m2c": sim.rotation.reshape(-1).tolist(),
+                            "cam_t_m2c": (sim.translation * 1000).tolist()})  # fmt: skip
+            write_png(scene / "mask_visib" / f"{image_id:06d}_{index:06d}.png",
+                      ((mask == inst["instance_id"]) * 255).astype(np.uint8))  # fmt: skip
+        truths[str(image_id)] = entries
+    (scene / "scene_camera.json").write_text(json.dumps(cameras))
+    (scene / "scene_gt.json").write_text(json.dumps(truths))
+    return out, categories
+
+
+def test_reads_a_bop_scene_with_its_models_in_millimetres(dataset_dir, tmp_path):
+    root, categories = _as_bop(dataset_dir, tmp_path)
+    data = ObjectCropDataset(
+        root / "test",
+        num_points=256,
+        ground_truth=True,
+        bop_categories=categories,
+        bop_models=root / "models",
+    )
+    assert data.layout == "bop" and len(data) == len(ObjectCropDataset(dataset_dir))
+    for i in range(len(data)):
+        item = data[i]
+        truth = item["ground_truth"]
+        mesh = data.truth_mesh(truth).to_trimesh()  # normalised object frame
+        assert abs(np.linalg.norm(mesh.extents) - 1) < 1e-9
+        obj = Similarity.from_matrix(truth.sRT).inverse().apply(item["points"].double()).numpy()
+        _, distance, _ = trimesh.proximity.closest_point(mesh, obj)
+        assert np.percentile(distance, 95) < 0.02
+    with pytest.raises(ValueError, match="bop_categories"):
+        ObjectCropDataset(root / "test")

@@ -41,6 +41,18 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--cage-strength", type=float, default=0.1,
         help="instance protocol: box-cage corner displacement, fraction of the extent (default 0.1)",
     )  # fmt: skip
+    parser.add_argument(
+        "--gts", type=Path, help="NOCS data: the ground-truth pickles (gts/real_test)"
+    )
+    parser.add_argument(
+        "--models", type=Path, help="NOCS data: the instance meshes (obj_models/real_test)"
+    )
+    parser.add_argument("--intrinsics", help="NOCS data: nocs-real, nocs-camera or fx,fy,cx,cy,w,h")
+    parser.add_argument(
+        "--bop-categories",
+        help="BOP data: object id -> category, e.g. 1=can,14=mug (others skipped)",
+    )
+    parser.add_argument("--bop-models", type=Path, help="BOP data: the models folder (PLY, mm)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -61,11 +73,30 @@ def run(args: argparse.Namespace) -> int:
         from catpose import backend
 
         backend.init()
+    options: dict = {}
+    if args.gts is not None:
+        options["gts_root"] = args.gts
+    if args.models is not None:
+        options["models_root"] = args.models
+    if args.intrinsics:
+        from catpose.geometry import Intrinsics
+
+        options["intrinsics"] = Intrinsics.parse(args.intrinsics)
+    if args.bop_categories:
+        pairs = {}
+        for entry in args.bop_categories.split(","):
+            key, _, value = entry.partition("=")
+            if not key.strip().isdigit() or not value.strip():
+                raise InputError(f"--bop-categories expects id=category pairs, got {entry!r}")
+            pairs[int(key)] = value.strip()
+        options["bop_categories"] = pairs
+    if args.bop_models is not None:
+        options["bop_models"] = args.bop_models
     if args.cage_strength < 0:
         raise InputError("--cage-strength must be >= 0")
     evaluation = evaluate(
         args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet,
-        protocol=args.protocol, cage_strength=args.cage_strength,
+        protocol=args.protocol, cage_strength=args.cage_strength, dataset_options=options,
     )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))

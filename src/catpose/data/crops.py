@@ -74,6 +74,7 @@ class _Instance:
     category: str
     model_key: str  # names the coarse cloud, ``coarse/<model_key>.ply``
     truth: Callable[[], GroundTruth]
+    images: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None  # BOP: (depth, mask)
 
 
 class ObjectCropDataset(torch.utils.data.Dataset):
@@ -87,8 +88,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             (counted in ``skipped``).
         ground_truth: Whether items carry their labels (evaluation) or a guard (training).
         seed: Base seed of the point sampling (item ``i`` uses ``seed + i``).
-        layout: ``"auto"`` (``catpose`` when ``root`` holds ``*_gt.json`` frames, else
-            ``nocs``), ``"catpose"`` or ``"nocs"``.
+        layout: ``"auto"`` (``catpose`` when ``root`` holds ``*_gt.json`` frames, ``bop``
+            when it holds ``scene_gt.json`` scenes, else ``nocs``), ``"catpose"``, ``"nocs"``
+            or ``"bop"``.
         intrinsics: NOCS layout only: the camera (default: NOCS-CAMERA25 when the meta
             files have the CAMERA form ``inst cls synset model``, else NOCS-REAL275).
         gts_root: NOCS layout with ``ground_truth=True``: the folder of the per-image
@@ -97,6 +99,11 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         models_root: NOCS layout: the folder of the instance meshes (``obj_models/
             real_test``); ``GroundTruth.mesh`` then names ``<model_id>.obj`` in it.
         coarse_points: Coarse clouds larger than this are subsampled to it (seeded per item).
+        bop_categories: BOP layout: the category of each object id (objects without one
+            are left out), e.g. ``{1: "can", 14: "mug"}``.
+        bop_models: BOP layout: the ``models`` folder (``obj_XXXXXX.ply`` in mm), needed
+            for ground truth: poses are re-expressed for the normalised object frame
+            (bounding-box centre, unit diagonal).
 
     Items are dicts: ``points`` (N, 3) float32 camera frame, ``category``, ``class_id``,
     ``template_vertices`` / ``template_faces``, ``coarse`` ((M, 3) float32 object-frame
@@ -121,24 +128,37 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         gts_root: str | Path | None = None,
         models_root: str | Path | None = None,
         coarse_points: int = 4096,
+        bop_categories: dict[int, str] | None = None,
+        bop_models: str | Path | None = None,
     ):
         self.root = Path(root)
         if not self.root.is_dir():
             raise MissingFileError(self.root)
         if num_points < 1 or min_pixels < 1:
             raise InputError("num_points and min_pixels must be at least 1")
-        if layout not in ("auto", "catpose", "nocs"):
-            raise InputError(f"layout must be auto, catpose or nocs, got {layout!r}")
+        if layout not in ("auto", "catpose", "nocs", "bop"):
+            raise InputError(f"layout must be auto, catpose, nocs or bop, got {layout!r}")
         self.num_points, self.min_pixels = int(num_points), int(min_pixels)
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
         self.coarse_points = int(coarse_points)
         self.skipped = 0
         self._coarse_cache: dict[str, torch.Tensor] = {}
+        self._truth_meshes: dict[str, object] = {}
+        self._bop_frames: dict[str, tuple[np.ndarray, float, np.ndarray]] = {}
         if layout == "auto":
-            layout = "catpose" if any(self.root.glob("*_gt.json")) else "nocs"
+            if any(self.root.glob("*_gt.json")):
+                layout = "catpose"
+            elif (self.root / "scene_gt.json").is_file() or any(self.root.glob("*/scene_gt.json")):
+                layout = "bop"
+            else:
+                layout = "nocs"
         self.layout = layout
         if layout == "catpose":
             self._items = self._index_catpose()
+        elif layout == "bop":
+            self._items = self._index_bop(
+                bop_categories or {}, None if bop_models is None else Path(bop_models)
+            )
         else:
             self._items = self._index_nocs(
                 intrinsics,
@@ -261,6 +281,87 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             truths.append(lambda truth=truth: truth)
         return truths
 
+    def _index_bop(self, categories: dict[int, str], models: Path | None) -> list[_Instance]:
+        from catpose.io.bop import read_bop_depth, read_bop_mask, read_bop_scene
+
+        if not categories:
+            raise InputError("a BOP folder needs bop_categories (object id -> category)")
+        for category in categories.values():
+            category_info(category)  # unknown names raise
+        if self.ground_truth and models is None:
+            raise InputError(
+                "ground_truth=True on a BOP folder needs bop_models (the models folder)"
+            )
+        scenes = (
+            [self.root]
+            if (self.root / "scene_gt.json").is_file()
+            else sorted(p.parent for p in self.root.glob("*/scene_gt.json"))
+        )
+        items = []
+        for scene in scenes:
+            for frame in read_bop_scene(scene):
+                depth = None
+                for obj in frame.objects:
+                    if obj.obj_id not in categories:
+                        continue
+                    if depth is None:
+                        depth = read_bop_depth(scene, frame)
+                        k = frame.intrinsics  # the image gives the size
+                        intrinsics = Intrinsics(
+                            k.fx, k.fy, k.cx, k.cy, depth.shape[1], depth.shape[0]
+                        )
+                    mask = read_bop_mask(scene, frame, obj)
+                    if int((mask & (depth > 0)).sum()) < self.min_pixels:
+                        self.skipped += 1
+                        continue
+                    category = category_info(categories[obj.obj_id]).name
+                    key = f"obj_{obj.obj_id:06d}"
+
+                    def truth(obj=obj, key=key):
+                        self.truth_mesh_by_key(key, models)  # reads the model once
+                        centre, diagonal, extents = self._bop_frames[key]
+                        normalise = np.eye(4)
+                        normalise[:3, :3] *= diagonal
+                        normalise[:3, 3] = centre
+                        srt = torch.as_tensor(obj.pose @ normalise)
+                        return GroundTruth(
+                            srt, torch.as_tensor(extents), True, str(models / f"{key}.ply")
+                        )
+
+                    def images(scene=scene, frame=frame, obj=obj):
+                        return read_bop_depth(scene, frame), read_bop_mask(scene, frame, obj)
+
+                    items.append(
+                        _Instance(
+                            scene, f"{frame.image_id:06d}", intrinsics, obj.index + 1,
+                            category_info(category).nocs_id, category, key, truth, images,
+                        )
+                    )  # fmt: skip
+        return items
+
+    def truth_mesh_by_key(self, key: str, models: Path | None = None):
+        """A BOP model in the normalised object frame (read once; mm -> m, centred, unit
+        bounding-box diagonal)."""
+        from catpose.geometry import TriangleMesh, load_mesh, normalize_to_unit_diagonal
+
+        if key not in self._truth_meshes:
+            mesh = load_mesh(models / f"{key}.ply", dtype=torch.float64)
+            metres = mesh.vertices / 1000.0
+            normalised, centre, diagonal = normalize_to_unit_diagonal(metres)
+            extents = (metres.amax(0) - metres.amin(0)).numpy()
+            self._truth_meshes[key] = TriangleMesh(normalised, mesh.faces)
+            self._bop_frames[key] = (centre.numpy(), float(diagonal), extents)
+        return self._truth_meshes[key]
+
+    def truth_mesh(self, truth: GroundTruth):
+        """The instance mesh of a ground truth, in the normalised object frame."""
+        from catpose.geometry import load_mesh
+
+        if self.layout == "bop":
+            return self.truth_mesh_by_key(Path(truth.mesh).stem, Path(truth.mesh).parent)
+        path = Path(truth.mesh)
+        return load_mesh(path if path.is_absolute() else self.root / path)
+
     # ------------------------------------------------------------------ items
     @property
     def categories(self) -> list[str]:
@@ -271,7 +372,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
     def scenes(self) -> list[str]:
         """The scene of every item: what a held-out split keeps together (a catpose
         scene's views share their instances; a NOCS scene is its folder)."""
-        if self.layout == "nocs":
+        if self.layout in ("nocs", "bop"):
             return [item.folder.name for item in self._items]
         return [item.model_key.split("_obj")[0] for item in self._items]
 
@@ -280,10 +381,14 @@ class ObjectCropDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict:
         item = self._items[index]
-        depth = torch.from_numpy(read_frame_depth(item.folder, item.name))
-        mask = torch.from_numpy(
-            read_nocs_mask(item.folder / f"{item.name}_mask.png") == item.instance_id
-        )
+        if item.images is not None:
+            depth_np, mask_np = item.images()
+            depth, mask = torch.from_numpy(depth_np), torch.from_numpy(mask_np)
+        else:
+            depth = torch.from_numpy(read_frame_depth(item.folder, item.name))
+            mask = torch.from_numpy(
+                read_nocs_mask(item.folder / f"{item.name}_mask.png") == item.instance_id
+            )
         points = backproject(depth, item.intrinsics, mask)
         if points.shape[0] < self.min_pixels:
             raise InputError(

@@ -34,7 +34,7 @@ from catpose.eval.nocs_metrics import (
     summarize,
 )
 from catpose.eval.shape_metrics import shape_chamfer
-from catpose.geometry import Similarity, load_mesh, sample_surface
+from catpose.geometry import Similarity, sample_surface
 from catpose.pipeline import box_pose
 from catpose.shapes import template
 
@@ -133,8 +133,12 @@ def evaluate(
     progress: bool = True,
     protocol: str = "category",
     cage_strength: float = 0.1,
+    dataset_options: dict | None = None,
 ) -> Evaluation:
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
+
+    ``dataset_options`` go to :class:`~catpose.data.ObjectCropDataset` (NOCS:
+    ``gts_root``, ``models_root``, ``intrinsics``; BOP: ``bop_categories``, ``bop_models``).
 
     Raises:
         ConfigError: an unknown method, or a learned method without ``model``.
@@ -161,7 +165,9 @@ def evaluate(
                 model, refine=refine, renderer=renderer
             )
         num_points = next(iter(estimators.values())).config.data.num_points
-    dataset = ObjectCropDataset(data, num_points=num_points, ground_truth=True, seed=0)
+    dataset = ObjectCropDataset(
+        data, num_points=num_points, ground_truth=True, seed=0, **(dataset_options or {})
+    )
     count = min(len(dataset), max_items) if max_items else len(dataset)
     evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol)
     meshes: dict[str, object] = {}
@@ -176,8 +182,7 @@ def evaluate(
         )
         evaluation.frames.setdefault(frame, {"intrinsics": item["intrinsics"], "instances": []})
         if truth.mesh not in meshes:
-            path = Path(truth.mesh)
-            meshes[truth.mesh] = load_mesh(path if path.is_absolute() else dataset.root / path)
+            meshes[truth.mesh] = dataset.truth_mesh(truth)
         true_mesh = meshes[truth.mesh]
         model_points = sample_surface(
             true_mesh.vertices.double(), true_mesh.faces, 512, torch.Generator().manual_seed(index)
