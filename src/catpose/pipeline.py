@@ -162,6 +162,9 @@ class PoseEstimator:
         """Camera-frame points lifted from the rendered depth of the posed mesh."""
         from catpose.render.lift import lift
 
+        if self.renderer_name == "none":  # a model trained without rendering: every vertex
+            with torch.no_grad():
+                return similarity.apply(mesh.vertices.to(similarity.dtype))
         renderer, camera, window = self._crop_renderer(intrinsics).prepare(observed)
         with torch.no_grad():
             out = renderer.render(

@@ -140,3 +140,23 @@ def test_instance_protocol_uses_the_instances_own_mesh(trained, tmp_path):
     assert max(cd0) < 1.0  # the unperturbed instance itself: sampling noise only (x1e-3)
     assert min(cd1) > max(cd0)  # the box cage moves the surface
     assert 0 <= m0["methods"]["icp"]["mean"]["ADD_AUC"] <= 100
+
+
+def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
+    data, run = trained
+    ablation = run / "ablations" / "no-render"
+    assert main(["train", "register", "--config", str(SMOKE), "--data", str(data), "--out", str(ablation),
+                 "--deform", str(run / "deform" / "last.ckpt"), "--renderer", "none", "--quiet",
+                 "--set", "register.optim.epochs=1"]) == 0  # fmt: skip
+    out = tmp_path / "abl"
+    assert main(["eval", "--data", str(data), "--model", str(run), "--out", str(out), "--methods", "ours",
+                 "--ablations", "--quiet", "--max-items", "4"]) == 0  # fmt: skip
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert {"ours", "ours-nodef", "ours[no-render]"} <= set(metrics["methods"])
+    nodef = metrics["methods"]["ours-nodef"]
+    # without deformation the shape is the template itself
+    assert nodef["mean"]["CD"] == pytest.approx(
+        sum(nodef["template_CD"].values()) / len(nodef["template_CD"]), rel=1e-6
+    )
+    report = (out / "report.md").read_text()
+    assert "## Ablations" in report and "w/o rendering" in report and "w/o deformation" in report

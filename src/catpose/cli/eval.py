@@ -53,6 +53,12 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         help="BOP data: object id -> category, e.g. 1=can,14=mug (others skipped)",
     )
     parser.add_argument("--bop-models", type=Path, help="BOP data: the models folder (PLY, mm)")
+    parser.add_argument(
+        "--ablations", action="store_true",
+        help="also evaluate ours-nodef and every run under RUN/ablations/<name>/ (train them with "
+        "e.g. `catpose train register ... --renderer none --out RUN/ablations/no-render`; "
+        "names: no-render, mitsuba-interior, mitsuba-projective, softras)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -94,9 +100,21 @@ def run(args: argparse.Namespace) -> int:
         options["bop_models"] = args.bop_models
     if args.cage_strength < 0:
         raise InputError("--cage-strength must be >= 0")
+    ablations: dict = {}
+    if args.ablations:
+        if args.model is None:
+            raise InputError("--ablations needs --model RUN")
+        if "ours-nodef" not in methods:
+            methods = (*methods, "ours-nodef")
+        for folder in sorted((args.model / "ablations").glob("*/register")):
+            ablations[folder.parent.name] = folder.parent
+        if not ablations:
+            print(
+                f"note: no trained ablation under {args.model / 'ablations'}; only ours-nodef added"
+            )
     evaluation = evaluate(
         args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet,
-        protocol=args.protocol, cage_strength=args.cage_strength, dataset_options=options,
+        protocol=args.protocol, cage_strength=args.cage_strength, dataset_options=options, ablation_models=ablations,
     )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))

@@ -50,8 +50,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--deform", type=Path, required=True, help="RUN/deform/last.ckpt (or best.ckpt)"
     )
     register.add_argument(
-        "--renderer", choices=("mitsuba", "mitsuba-interior", "mitsuba-projective", "softras"),
-        help="differentiable renderer (default: the recipe's register.render.renderer)",
+        "--renderer", choices=("mitsuba", "mitsuba-interior", "mitsuba-projective", "softras", "none"),
+        help="differentiable renderer (default: the recipe's register.render.renderer); none: "
+        "the no-rendering ablation (whole posed mesh vs observation)",
     )  # fmt: skip
     parser.set_defaults(run=run)
 

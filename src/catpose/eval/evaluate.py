@@ -134,9 +134,12 @@ def evaluate(
     protocol: str = "category",
     cage_strength: float = 0.1,
     dataset_options: dict | None = None,
+    ablation_models: dict[str, Path] | None = None,
 ) -> Evaluation:
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
 
+    ``ablation_models`` maps ablation names to run folders trained differently (e.g.
+    ``no-render``, ``softras``); each is evaluated as the method ``ours[<name>]``.
     ``dataset_options`` go to :class:`~catpose.data.ObjectCropDataset` (NOCS:
     ``gts_root``, ``models_root``, ``intrinsics``; BOP: ``bop_categories``, ``bop_models``).
 
@@ -152,6 +155,8 @@ def evaluate(
         raise ConfigError(
             f"unknown method(s) {', '.join(sorted(unknown))}; choose from {', '.join(METHODS)}"
         )
+    ablation_models = dict(ablation_models or {})
+    methods = tuple(methods) + tuple(f"ours[{name}]" for name in ablation_models)
     learned = [m for m in methods if m != "icp"]
     estimators = {}
     if learned:
@@ -160,6 +165,9 @@ def evaluate(
         from catpose.pipeline import PoseEstimator
 
         for name in learned:
+            if name.startswith("ours["):
+                estimators[name] = PoseEstimator.from_checkpoint(ablation_models[name[5:-1]])
+                continue
             refine, renderer = _ESTIMATORS[name]
             estimators[name] = PoseEstimator.from_checkpoint(
                 model, refine=refine, renderer=renderer

@@ -60,6 +60,29 @@ def _per_category_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
+_ABLATION_ROWS = (
+    ("ours", "full (Ours-M)"),
+    ("ours-nodef", "w/o deformation (DEF)"),
+    ("ours[no-render]", "w/o rendering (REN): whole posed mesh in L_geo"),
+    ("ours[mitsuba-interior]", "renderer: Mitsuba, interior gradients only"),
+    ("ours[mitsuba-projective]", "renderer: Mitsuba projective sampling"),
+    ("ours[softras]", "renderer: soft rasterizer"),
+)
+
+
+def ablation_table(metrics: dict) -> str:
+    """Module ablation and renderer choice (the rows that were evaluated), or ""."""
+    head = ["variant", "IoU50", "IoU75", "5deg5cm", "10deg5cm", "CD (x1e-3)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, label in _ABLATION_ROWS:
+        m = metrics["methods"].get(key)
+        if m is None:
+            continue
+        values = [_fmt(m["mean"][k]) for k in ("IoU50", "IoU75", "5deg5cm", "10deg5cm")]
+        lines.append("| " + " | ".join([label, *values, f"{m['mean']['CD']:.2f}"]) + " |")
+    return "\n".join(lines) if len(lines) > 3 else ""
+
+
 def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays: int = 4) -> dict:
     """Write ``metrics.json``, ``report.md``, ``mAP.png`` (+ ``mAP_<method>.png``) and
     ``overlays/*.png`` (prediction green, ground truth white) into ``out``."""
@@ -118,6 +141,7 @@ def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays
         "",
         _shape_table(metrics),
         "",
+        *(["## Ablations", "", ablation_table(metrics), ""] if ablation_table(metrics) else []),
         f"Figures: `mAP.png` ({main}), overlays in `overlays/` (prediction green, ground truth white).",
         "",
     ]

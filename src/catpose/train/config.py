@@ -88,7 +88,8 @@ class RenderConfig:
 
     Attributes:
         renderer: ``mitsuba`` (silhouette-correct), ``mitsuba-interior``,
-            ``mitsuba-projective`` or ``softras``.
+            ``mitsuba-projective``, ``softras``, or ``none`` (the "no rendering" ablation:
+            L_geo compares the whole posed mesh with the partial observation).
         spp: Samples per pixel (Mitsuba).
         window: Side of the square crop rendered per object (pixels).
         margin: Border around the observation kept in the crop (fraction).
@@ -253,9 +254,9 @@ def _validate(config: TrainConfig) -> TrainConfig:
 
     if config.deform.template not in ("mesh", "points"):
         raise ConfigError(f"deform.template must be mesh or points, got {config.deform.template!r}")
-    if config.register.render.renderer not in RENDERERS:
+    if config.register.render.renderer not in (*RENDERERS, "none"):
         raise ConfigError(
-            f"register.render.renderer must be one of {', '.join(RENDERERS)}, "
+            f"register.render.renderer must be one of {', '.join(RENDERERS)} or none, "
             f"got {config.register.render.renderer!r}"
         )
     for name, value in (

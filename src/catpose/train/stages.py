@@ -279,6 +279,13 @@ class RegisterStage:
     def geometric(
         self, similarity: Similarity, deformed: torch.Tensor, faces, points, intrinsics, seed
     ):
+        if self.config.register.render.renderer == "none":  # the "no rendering" ablation:
+            # the whole posed mesh against the partial observation (no visibility)
+            generator = torch.Generator().manual_seed(int(seed) % (2**63))
+            surface = sample_surface(deformed, faces, self.config.register.mesh_points, generator)
+            posed = similarity.apply(surface)
+            loss = chamfer_distance(posed, points.to(posed.dtype))
+            return GeometricConsistency(loss, posed.detach(), False)
         crop = self.crop_renderer(intrinsics)
         device = _render_device()  # Mitsuba's LLVM variant takes CPU tensors, CUDA's GPU ones
         points = points.to(device)
