@@ -93,7 +93,7 @@ class PoseEstimator:
     def __init__(
         self,
         deform_net: DeformNet,
-        registration_net: RegistrationNet,
+        registration_net: torch.nn.Module,
         config,
         refine: str = "none",
         renderer: str | None = None,
@@ -124,7 +124,9 @@ class PoseEstimator:
         state = load_checkpoint(path, "register")
         config = config_from_dict(TrainConfig, state["config"])
         deform = DeformNet(config.deform.model)
-        registration = RegistrationNet(config.register.model)
+        from catpose.train.stages import build_registration
+
+        registration = build_registration(config)
         try:
             deform.load_state_dict(state["deform_model"])
             registration.load_state_dict(state["model"])
@@ -216,10 +218,13 @@ class PoseEstimator:
         mesh_points = sample_surface(
             deformed, tpl.faces, self.config.register.mesh_points, generator
         )
-        result = self.registration_net(mesh_points, points, generator=generator)
-        if not bool(result.valid[0]):
-            raise DegenerateInputError("registration found no well-posed correspondence group")
-        similarity = result.similarity[0].to(torch.float64)
+        if isinstance(self.registration_net, RegistrationNet):
+            result = self.registration_net(mesh_points, points, generator=generator)
+            if not bool(result.valid[0]):
+                raise DegenerateInputError("registration found no well-posed correspondence group")
+            similarity = result.similarity[0].to(torch.float64)
+        else:  # the direct-regression ablation
+            similarity = self.registration_net(mesh_points, points)[0].to(torch.float64)
         visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         if self.refine == "icp":
             from catpose.eval.baselines import refine_with_icp

@@ -148,11 +148,16 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
     assert main(["train", "register", "--config", str(SMOKE), "--data", str(data), "--out", str(ablation),
                  "--deform", str(run / "deform" / "last.ckpt"), "--renderer", "none", "--quiet",
                  "--set", "register.optim.epochs=1"]) == 0  # fmt: skip
+    direct = run / "ablations" / "no-register"
+    assert main(["train", "register", "--config", str(SMOKE), "--data", str(data), "--out", str(direct),
+                 "--deform", str(run / "deform" / "last.ckpt"), "--quiet", "--set", "register.optim.epochs=1",
+                 "--set", "register.model_kind=direct"]) == 0  # fmt: skip
     out = tmp_path / "abl"
     assert main(["eval", "--data", str(data), "--model", str(run), "--out", str(out), "--methods", "ours",
                  "--ablations", "--quiet", "--max-items", "4"]) == 0  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
-    assert {"ours", "ours-nodef", "ours[no-render]"} <= set(metrics["methods"])
+    assert {"ours", "ours-nodef", "ours[no-render]", "ours[no-register]"} <= set(metrics["methods"])
+    assert metrics["methods"]["ours[no-register]"]["failures"] == 0
     nodef = metrics["methods"]["ours-nodef"]
     # without deformation the shape is the template itself
     assert nodef["mean"]["CD"] == pytest.approx(
@@ -160,3 +165,4 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
     )
     report = (out / "report.md").read_text()
     assert "## Ablations" in report and "w/o rendering" in report and "w/o deformation" in report
+    assert "w/o registration" in report

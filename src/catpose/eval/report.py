@@ -64,6 +64,7 @@ _ABLATION_ROWS = (
     ("ours", "full (Ours-M)"),
     ("ours-nodef", "w/o deformation (DEF)"),
     ("ours[no-render]", "w/o rendering (REN): whole posed mesh in L_geo"),
+    ("ours[no-register]", "w/o registration (REG): pose regressed from global features"),
     ("ours[mitsuba-interior]", "renderer: Mitsuba, interior gradients only"),
     ("ours[mitsuba-projective]", "renderer: Mitsuba projective sampling"),
     ("ours[softras]", "renderer: soft rasterizer"),

@@ -130,6 +130,9 @@ class RegisterStageConfig:
         loss: Loss weights (paper: 10, 0.1).
         render: The renderer.
         mesh_points: Points sampled on the deformed mesh for registration (M).
+        model_kind: ``correspondence`` (RegistrationNet, the method) or ``direct`` (the
+            "no registration" ablation: a pose regressed from global features by
+            :class:`~catpose.models.DirectPoseRegressor` on ``model.backbone``; no L_wcorr).
     """
 
     model: RegistrationConfig = field(default_factory=RegistrationConfig)
@@ -137,6 +140,7 @@ class RegisterStageConfig:
     loss: RegisterLossWeights = field(default_factory=RegisterLossWeights)
     render: RenderConfig = field(default_factory=RenderConfig)
     mesh_points: int = 1024
+    model_kind: str = "correspondence"
 
 
 @dataclass
@@ -252,6 +256,10 @@ def config_to_dict(config) -> dict:
 def _validate(config: TrainConfig) -> TrainConfig:
     from catpose.render.crops import RENDERERS
 
+    if config.register.model_kind not in ("correspondence", "direct"):
+        raise ConfigError(
+            f"register.model_kind must be correspondence or direct, got {config.register.model_kind!r}"
+        )
     if config.deform.template not in ("mesh", "points"):
         raise ConfigError(f"deform.template must be mesh or points, got {config.deform.template!r}")
     if config.register.render.renderer not in (*RENDERERS, "none"):

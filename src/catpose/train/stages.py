@@ -15,6 +15,7 @@ chosen by the self-supervised validation loss (``val_loss``), not by the labels.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -38,12 +39,19 @@ from catpose.losses import (
     normal_consistency,
     weighted_correspondence_loss,
 )
-from catpose.models import DeformNet, RegistrationNet, template_points
+from catpose.models import DeformNet, DirectPoseRegressor, RegistrationNet, template_points
 from catpose.render.crops import ObjectCropRenderer, make_renderer
 from catpose.shapes import template
 from catpose.train.config import TrainConfig
 
-__all__ = ["DeformStage", "RegisterStage", "step_generator", "load_deform_net"]
+__all__ = [
+    "DeformStage",
+    "RegisterStage",
+    "DirectResult",
+    "build_registration",
+    "step_generator",
+    "load_deform_net",
+]
 
 
 CPU = torch.device("cpu")
@@ -86,6 +94,20 @@ class _Templates:
                     "adjacency": face_adjacency(mesh.faces, vertices.shape[0]),
                 }
         return self._cache[category]
+
+
+class DirectResult(NamedTuple):
+    """The direct-regression ablation's output, shaped like a registration result."""
+
+    similarity: Similarity
+    valid: torch.Tensor
+
+
+def build_registration(config: TrainConfig) -> nn.Module:
+    """The registration stage's network: RegistrationNet, or the direct regressor."""
+    if config.register.model_kind == "direct":
+        return DirectPoseRegressor(config.register.model.backbone)
+    return RegistrationNet(config.register.model)
 
 
 def _unwrap(module: nn.Module) -> nn.Module:
@@ -227,7 +249,7 @@ class RegisterStage:
                 "was trained with the point template (deform.template=points, the Ours-P ablation)"
             )
         self.templates = _Templates("mesh", config.seed)
-        self.net: nn.Module = RegistrationNet(config.register.model).to(device)
+        self.net: nn.Module = build_registration(config).to(device)
         self._renderers: dict[Intrinsics, ObjectCropRenderer] = {}
         self.empty_renders = 0
 
@@ -273,6 +295,9 @@ class RegisterStage:
                 for i, j in enumerate(indices)
             ]
         )
+        if self.config.register.model_kind == "direct":
+            similarity = net(mesh_points, points)
+            return deformed, DirectResult(similarity, torch.ones(points.shape[0], dtype=torch.bool))
         groups = [step_generator(self.config.seed, step, 2 * j + 2) for j in indices]
         return deformed, net(mesh_points, points, generator=groups)
 
@@ -324,12 +349,15 @@ class RegisterStage:
             return nan, {"loss": math.nan, "degenerate": points.shape[0]}
         l_geo = torch.stack(geo).mean()
         valid = result.valid
-        l_corr = weighted_correspondence_loss(
-            result.similarity[valid],
-            result.mesh_points[valid],
-            result.observed_points[valid],
-            result.weights[valid],
-        ).mean()
+        if isinstance(result, DirectResult):  # no correspondences to weigh
+            l_corr = torch.zeros((), device=l_geo.device)
+        else:
+            l_corr = weighted_correspondence_loss(
+                result.similarity[valid],
+                result.mesh_points[valid],
+                result.observed_points[valid],
+                result.weights[valid],
+            ).mean()
         loss = cfg.loss.geometric * l_geo + cfg.loss.correspondence * l_corr
         return loss, {
             "loss": float(loss.detach()),
