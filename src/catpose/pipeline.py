@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from catpose.errors import ConfigError, DegenerateInputError, InputError
-from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject, sample_surface
+from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet
 from catpose.shapes import category_info, template
 
@@ -141,7 +141,7 @@ class PoseEstimator:
 
         if intrinsics not in self._crops:
             render = self.config.register.render
-            name = self.renderer_name
+            name = "points" if self.config.deform.template == "points" else self.renderer_name
             self._crops[intrinsics] = ObjectCropRenderer(
                 intrinsics,
                 lambda k: (
@@ -212,12 +212,23 @@ class PoseEstimator:
         )
         points = observed[choice].float()[None]
         tpl = template(info.name) if template_mesh is None else template_mesh
+        if self.config.deform.template == "points":  # Ours-P: DeformNet moves points
+            from catpose.models import as_point_template
+
+            tpl = as_point_template(tpl, seed=self.config.seed)
         vertices = tpl.vertices.float()[None]
         deformed = vertices + self.deform_net(vertices, points) if deform else vertices
-        mesh = TriangleMesh(deformed[0].double(), tpl.faces)
-        mesh_points = sample_surface(
-            deformed, tpl.faces, self.config.register.mesh_points, generator
-        )
+        from catpose.train.stages import _surface_points
+
+        if tpl.faces is None:
+            from catpose.models import PointTemplate
+
+            mesh = PointTemplate(deformed[0].double())
+        else:
+            mesh = TriangleMesh(deformed[0].double(), tpl.faces)
+        mesh_points = _surface_points(
+            deformed[0], tpl.faces, self.config.register.mesh_points, generator
+        )[None]
         if isinstance(self.registration_net, RegistrationNet):
             result = self.registration_net(mesh_points, points, generator=generator)
             if not bool(result.valid[0]):

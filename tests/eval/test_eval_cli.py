@@ -152,12 +152,20 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
     assert main(["train", "register", "--config", str(SMOKE), "--data", str(data), "--out", str(direct),
                  "--deform", str(run / "deform" / "last.ckpt"), "--quiet", "--set", "register.optim.epochs=1",
                  "--set", "register.model_kind=direct"]) == 0  # fmt: skip
+    points = run / "ablations" / "points"  # Ours-P: both stages with the point template
+    assert main(["train", "deform", "--config", str(SMOKE), "--data", str(data), "--out", str(points),
+                 "--quiet", "--set", "deform.optim.epochs=1", "--set", "deform.template=points"]) == 0  # fmt: skip
+    assert main(["train", "register", "--config", str(SMOKE), "--data", str(data), "--out", str(points),
+                 "--deform", str(points / "deform" / "last.ckpt"), "--quiet",
+                 "--set", "register.optim.epochs=1"]) == 0  # fmt: skip
     out = tmp_path / "abl"
     assert main(["eval", "--data", str(data), "--model", str(run), "--out", str(out), "--methods", "ours",
                  "--ablations", "--quiet", "--max-items", "4"]) == 0  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
     assert {"ours", "ours-nodef", "ours[no-render]", "ours[no-register]"} <= set(metrics["methods"])
     assert metrics["methods"]["ours[no-register]"]["failures"] == 0
+    assert metrics["methods"]["ours[points]"]["failures"] == 0
+    assert metrics["methods"]["ours[points]"]["mean"]["CD"] > 0
     nodef = metrics["methods"]["ours-nodef"]
     # without deformation the shape is the template itself
     assert nodef["mean"]["CD"] == pytest.approx(
@@ -165,4 +173,4 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
     )
     report = (out / "report.md").read_text()
     assert "## Ablations" in report and "w/o rendering" in report and "w/o deformation" in report
-    assert "w/o registration" in report
+    assert "w/o registration" in report and "Ours-P" in report

@@ -57,7 +57,8 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--ablations", action="store_true",
         help="also evaluate ours-nodef and every run under RUN/ablations/<name>/ (train them with "
         "e.g. `catpose train register ... --renderer none --out RUN/ablations/no-render`; "
-        "names: no-render, no-register (--set register.model_kind=direct), mitsuba-interior, "
+        "names: no-render, no-register (--set register.model_kind=direct), points (both stages "
+        "with --set deform.template=points), mitsuba-interior, "
         "mitsuba-projective, softras)",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -65,6 +65,7 @@ _ABLATION_ROWS = (
     ("ours-nodef", "w/o deformation (DEF)"),
     ("ours[no-render]", "w/o rendering (REN): whole posed mesh in L_geo"),
     ("ours[no-register]", "w/o registration (REG): pose regressed from global features"),
+    ("ours[points]", "Ours-P: 2048-point template, no mesh losses"),
     ("ours[mitsuba-interior]", "renderer: Mitsuba, interior gradients only"),
     ("ours[mitsuba-projective]", "renderer: Mitsuba projective sampling"),
     ("ours[softras]", "renderer: soft rasterizer"),

@@ -1,6 +1,12 @@
 """The networks, plain PyTorch: 3DGCN, Linformer, PointNet++, DeformNet, RegistrationNet."""
 
-from catpose.models.ablations import POINT_TEMPLATE_SIZE, DirectPoseRegressor, template_points
+from catpose.models.ablations import (
+    POINT_TEMPLATE_SIZE,
+    DirectPoseRegressor,
+    PointTemplate,
+    as_point_template,
+    template_points,
+)
 from catpose.models.deform import DeformNet, DeformNetConfig
 from catpose.models.gcn3d import GCN3DEncoder, GCN3DFeatures, GraphConv, GraphMaxPool, SurfaceConv
 from catpose.models.linformer import LinformerAttention, LinformerBlock
@@ -19,6 +25,8 @@ from catpose.models.registration import (
 __all__ = [
     "POINT_TEMPLATE_SIZE",
     "DirectPoseRegressor",
+    "PointTemplate",
+    "as_point_template",
     "template_points",
     "DeformNet",
     "DeformNetConfig",

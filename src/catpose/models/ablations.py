@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
@@ -18,9 +20,33 @@ from catpose.models.pointnet2 import PointNet2, PointNet2Config
 from catpose.models.registration import normalise_cloud
 from catpose.shapes import template
 
-__all__ = ["POINT_TEMPLATE_SIZE", "template_points", "DirectPoseRegressor"]
+__all__ = [
+    "POINT_TEMPLATE_SIZE",
+    "PointTemplate",
+    "template_points",
+    "as_point_template",
+    "DirectPoseRegressor",
+]
 
 POINT_TEMPLATE_SIZE = 2048
+
+
+@dataclass(frozen=True)
+class PointTemplate:
+    """A template made of points only (Ours-P): ``vertices (P, 3)``, no faces. Functions
+    that take a mesh and only need its vertices accept it; renderers need the point
+    renderer (``faces=None``)."""
+
+    vertices: torch.Tensor
+    faces: None = None
+
+
+def as_point_template(mesh, n: int = POINT_TEMPLATE_SIZE, seed: int = 0) -> PointTemplate:
+    """``n`` area-uniform surface points of a mesh as a :class:`PointTemplate`."""
+    if getattr(mesh, "faces", None) is None:
+        return PointTemplate(mesh.vertices)
+    generator = torch.Generator().manual_seed(seed)
+    return PointTemplate(sample_surface(mesh.vertices.double(), mesh.faces, n, generator).float())
 
 
 def template_points(category: str, n: int = POINT_TEMPLATE_SIZE, seed: int = 0) -> torch.Tensor:

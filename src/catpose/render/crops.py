@@ -19,9 +19,10 @@ from catpose.render.base import DepthRenderer, Window, window_around
 
 __all__ = ["RENDERERS", "make_renderer", "scaled_intrinsics", "ObjectCropRenderer"]
 
-RENDERERS = ("mitsuba", "mitsuba-interior", "mitsuba-projective", "softras")
+RENDERERS = ("mitsuba", "mitsuba-interior", "mitsuba-projective", "softras", "points")
 """Renderer names: silhouette-correct Mitsuba (edge sampling), Mitsuba with interior
-gradients only, Mitsuba's projective-sampling estimator, the soft rasterizer."""
+gradients only, Mitsuba's projective-sampling estimator, the soft rasterizer, and the
+point splat renderer (for point templates, Ours-P)."""
 
 
 def make_renderer(name: str, intrinsics: Intrinsics, spp: int = 1, **options) -> DepthRenderer:
@@ -30,6 +31,10 @@ def make_renderer(name: str, intrinsics: Intrinsics, spp: int = 1, **options) ->
     Raises:
         ConfigError: unknown name.
     """
+    if name == "points":
+        from catpose.render.points import PointRenderer
+
+        return PointRenderer(intrinsics, **options)
     if name == "softras":
         from catpose.render.softras import SoftRasterizer
 

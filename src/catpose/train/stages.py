@@ -110,6 +110,16 @@ def build_registration(config: TrainConfig) -> nn.Module:
     return RegistrationNet(config.register.model)
 
 
+def _surface_points(vertices, faces, n: int, generator: torch.Generator) -> torch.Tensor:
+    """``n`` points on a deformed mesh (area-uniform), or a random subset of a point
+    template's points (``faces`` None, Ours-P)."""
+    if faces is None:
+        return vertices[
+            torch.randint(vertices.shape[0], (n,), generator=generator).to(vertices.device)
+        ]
+    return sample_surface(vertices, faces, n, generator)
+
+
 def _unwrap(module: nn.Module) -> nn.Module:
     return module.module if hasattr(module, "module") else module
 
@@ -243,12 +253,9 @@ class RegisterStage:
     def __init__(self, config: TrainConfig, deform_state: dict, device: torch.device = CPU):
         self.config, self.device = config, device
         self.deform_net, deform_config = load_deform_net(deform_state, device)
-        if deform_config.deform.template != "mesh":
-            raise ConfigError(
-                "the registration stage renders the deformed *mesh*; this deformation checkpoint "
-                "was trained with the point template (deform.template=points, the Ours-P ablation)"
-            )
-        self.templates = _Templates("mesh", config.seed)
+        # Ours-P: a point-template DeformNet is registered and rendered as points
+        self.point_template = deform_config.deform.template == "points"
+        self.templates = _Templates(deform_config.deform.template, deform_config.seed)
         self.net: nn.Module = build_registration(config).to(device)
         self._renderers: dict[Intrinsics, ObjectCropRenderer] = {}
         self.empty_renders = 0
@@ -266,7 +273,9 @@ class RegisterStage:
             self._renderers[intrinsics] = ObjectCropRenderer(
                 intrinsics,
                 lambda k: (
-                    make_renderer(render.renderer, k, spp=render.spp)
+                    make_renderer("points", k)
+                    if self.point_template
+                    else make_renderer(render.renderer, k, spp=render.spp)
                     if render.renderer.startswith("mitsuba")
                     else make_renderer(render.renderer, k)
                 ),
@@ -286,7 +295,7 @@ class RegisterStage:
         indices = batch.get("indices", list(range(points.shape[0])))
         mesh_points = torch.stack(
             [
-                sample_surface(
+                _surface_points(
                     deformed[i],
                     tpl["faces"],
                     cfg.mesh_points,
@@ -307,7 +316,7 @@ class RegisterStage:
         if self.config.register.render.renderer == "none":  # the "no rendering" ablation:
             # the whole posed mesh against the partial observation (no visibility)
             generator = torch.Generator().manual_seed(int(seed) % (2**63))
-            surface = sample_surface(deformed, faces, self.config.register.mesh_points, generator)
+            surface = _surface_points(deformed, faces, self.config.register.mesh_points, generator)
             posed = similarity.apply(surface)
             loss = chamfer_distance(posed, points.to(posed.dtype))
             return GeometricConsistency(loss, posed.detach(), False)
@@ -317,8 +326,9 @@ class RegisterStage:
         renderer, camera, window = crop.prepare(points)
         camera_vertices = similarity.apply(deformed).to(device)
         result = geometric_consistency_loss(
-            renderer, camera_vertices, faces.to(device), points, camera, window=window, seed=seed
-        )
+            renderer, camera_vertices, None if faces is None else faces.to(device), points, camera,
+            window=window, seed=seed,
+        )  # fmt: skip
         return GeometricConsistency(
             result.loss.to(self.device), result.rendered_points, result.empty
         )
