@@ -10,10 +10,10 @@ per-group Umeyama fits for the batched solver.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
+from timing import best_time
 
 from catpose.geometry import (
     ball_query,
@@ -22,16 +22,6 @@ from catpose.geometry import (
     knn,
     umeyama,
 )
-
-
-def _best_time(fn, repeats: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def main() -> None:
@@ -53,11 +43,11 @@ def main() -> None:
         return torch.cdist(a, c).topk(16, dim=-1, largest=False)
 
     rows = []
-    base = _best_time(cdist_chamfer, args.repeats)
-    ours = _best_time(lambda: chamfer_distance(a, c), args.repeats)
+    base = best_time(cdist_chamfer, args.repeats)
+    ours = best_time(lambda: chamfer_distance(a, c), args.repeats)
     rows.append((f"chamfer B={b} N=M={n}", ours, base, "cdist"))
-    base = _best_time(cdist_knn, args.repeats)
-    ours = _best_time(lambda: knn(a, c, 16), args.repeats)
+    base = best_time(cdist_knn, args.repeats)
+    ours = best_time(lambda: knn(a, c, 16), args.repeats)
     rows.append((f"knn k=16 B={b} N=M={n}", ours, base, "cdist+topk"))
 
     def numpy_fps():
@@ -68,8 +58,8 @@ def main() -> None:
                 nearest = np.minimum(nearest, ((cloud - cloud[chosen[-1]]) ** 2).sum(1))
                 chosen.append(int(nearest.argmax()))
 
-    base = _best_time(numpy_fps, 1)
-    ours = _best_time(lambda: farthest_point_sampling(a, 512), args.repeats)
+    base = best_time(numpy_fps, 1)
+    ours = best_time(lambda: farthest_point_sampling(a, 512), args.repeats)
     rows.append((f"fps 512 of {n} B={b}", ours, base, "numpy loop"))
     centers = a[:, :512]
 
@@ -78,8 +68,8 @@ def main() -> None:
         index = torch.where(d < 0.1, torch.arange(n), n).sort(-1).values[..., :32]
         return torch.where(index == n, index[..., :1], index)
 
-    base = _best_time(cdist_ball, args.repeats)
-    ours = _best_time(lambda: ball_query(centers, a, 0.1, 32), args.repeats)
+    base = best_time(cdist_ball, args.repeats)
+    ours = best_time(lambda: ball_query(centers, a, 0.1, 32), args.repeats)
     rows.append((f"ball query 512x{n} k=32 B={b}", ours, base, "cdist+sort"))
 
     groups = 100  # the registration's test-time G; 40 points a group (train K_g)
@@ -91,8 +81,8 @@ def main() -> None:
             for g in range(groups):
                 umeyama(src[i, g], dst[i, g])
 
-    base = _best_time(looped, 1)
-    ours = _best_time(lambda: umeyama(src, dst), args.repeats)
+    base = best_time(looped, 1)
+    ours = best_time(lambda: umeyama(src, dst), args.repeats)
     rows.append((f"umeyama {32 * groups} groups of 40, batched", ours, base, "python loop"))
 
     print(f"threads={args.threads}; best of {args.repeats}")
@@ -106,7 +96,7 @@ def main() -> None:
     print(
         f"memory: cdist of {big_n}x{big_n} needs {big_n * big_n * 4 / 2**20:.0f} MiB; "
         f"chunked knn holds <= {(1 << 22) * 4 / 2**20:.0f} MiB of distances "
-        f"({_best_time(lambda: knn(q, q, 1), 1) * 1e3:.0f} ms)"
+        f"({best_time(lambda: knn(q, q, 1), 1) * 1e3:.0f} ms)"
     )
 
 

@@ -17,19 +17,9 @@ import json
 import resource
 import subprocess
 import sys
-import time
 
 import torch
-
-
-def _best_time(fn, repeats: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
+from timing import best_time
 
 
 def _workload(name: str, batch: int) -> tuple[torch.nn.Module, callable]:
@@ -83,8 +73,8 @@ def _child(name: str, batch: int, repeats: int, threads: int) -> None:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     net, step = _workload(name, batch)
-    seconds = _best_time(step, repeats)
-    baseline = _best_time(_workload("baseline", batch)[1], repeats)
+    seconds = best_time(step, repeats)
+    baseline = best_time(_workload("baseline", batch)[1], repeats)
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     params = sum(p.numel() for p in net.parameters())
     print(

@@ -9,19 +9,9 @@ reference. Target (issue 7): at most 500 ms per object in all (paper: 727 ms on 
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
-
-
-def _best(fn, repeats: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
+from timing import best_time
 
 
 def main() -> None:
@@ -89,7 +79,7 @@ def main() -> None:
     rows = [("deformation", deform), ("registration", register), ("rendering", render),
             ("ICP refinement", refine), ("ours (deform+register+render+score)", whole),
             ("ICP baseline", baseline)]  # fmt: skip
-    times = {name: _best(fn, args.repeats) for name, fn in rows}
+    times = {name: best_time(fn, args.repeats) for name, fn in rows}
     reference = times["ICP baseline"]
     m = config.register.model
     print(f"recipe {config.name}: N={n}, M={config.register.mesh_points}, K={m.k}, test G={m.test_groups} x K_g={m.test_group_size}, "

@@ -137,20 +137,13 @@ class PoseEstimator:
         return cls(deform, registration, config, refine, renderer)
 
     def _crop_renderer(self, intrinsics: Intrinsics):
-        from catpose.render.crops import ObjectCropRenderer, make_renderer
+        from catpose.render.crops import crop_renderer_for
 
         if intrinsics not in self._crops:
             render = self.config.register.render
             name = "points" if self.config.deform.template == "points" else self.renderer_name
-            self._crops[intrinsics] = ObjectCropRenderer(
-                intrinsics,
-                lambda k: (
-                    make_renderer(name, k, spp=render.spp)
-                    if name.startswith("mitsuba")
-                    else make_renderer(name, k)
-                ),
-                window=render.window,
-                margin=render.margin,
+            self._crops[intrinsics] = crop_renderer_for(
+                name, intrinsics, render.spp, render.window, render.margin
             )
         return self._crops[intrinsics]
 

@@ -17,7 +17,13 @@ from catpose.errors import ConfigError
 from catpose.geometry import Intrinsics
 from catpose.render.base import DepthRenderer, Window, window_around
 
-__all__ = ["RENDERERS", "make_renderer", "scaled_intrinsics", "ObjectCropRenderer"]
+__all__ = [
+    "RENDERERS",
+    "make_renderer",
+    "scaled_intrinsics",
+    "ObjectCropRenderer",
+    "crop_renderer_for",
+]
 
 RENDERERS = ("mitsuba", "mitsuba-interior", "mitsuba-projective", "softras", "points")
 """Renderer names: silhouette-correct Mitsuba (edge sampling), Mitsuba with interior
@@ -119,3 +125,16 @@ class ObjectCropRenderer:
             self._renderers[factor] = self.factory(camera)
         window = window_around(observed_points, camera, size=(self.window, self.window))
         return self._renderers[factor], camera, window
+
+
+def crop_renderer_for(
+    name: str, intrinsics: Intrinsics, spp: int = 1, window: int = 64, margin: float = 0.2
+) -> ObjectCropRenderer:
+    """An :class:`ObjectCropRenderer` of renderer ``name`` (``spp`` applies to Mitsuba)."""
+    mitsuba = name.startswith("mitsuba")
+    return ObjectCropRenderer(
+        intrinsics,
+        lambda k: make_renderer(name, k, spp=spp) if mitsuba else make_renderer(name, k),
+        window=window,
+        margin=margin,
+    )

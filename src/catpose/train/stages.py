@@ -40,7 +40,7 @@ from catpose.losses import (
     weighted_correspondence_loss,
 )
 from catpose.models import DeformNet, DirectPoseRegressor, RegistrationNet, template_points
-from catpose.render.crops import ObjectCropRenderer, make_renderer
+from catpose.render.crops import ObjectCropRenderer, crop_renderer_for
 from catpose.shapes import template
 from catpose.train.config import TrainConfig
 
@@ -270,17 +270,9 @@ class RegisterStage:
     def crop_renderer(self, intrinsics: Intrinsics) -> ObjectCropRenderer:
         if intrinsics not in self._renderers:
             render = self.config.register.render
-            self._renderers[intrinsics] = ObjectCropRenderer(
-                intrinsics,
-                lambda k: (
-                    make_renderer("points", k)
-                    if self.point_template
-                    else make_renderer(render.renderer, k, spp=render.spp)
-                    if render.renderer.startswith("mitsuba")
-                    else make_renderer(render.renderer, k)
-                ),
-                window=render.window,
-                margin=render.margin,
+            name = "points" if self.point_template else render.renderer
+            self._renderers[intrinsics] = crop_renderer_for(
+                name, intrinsics, render.spp, render.window, render.margin
             )
         return self._renderers[intrinsics]
 
