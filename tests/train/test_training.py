@@ -240,3 +240,16 @@ def test_training_reads_no_pose_label(crops, tmp_path):
     a = _weights(tmp_path / "clean" / "deform" / "last.ckpt")
     b = _weights(tmp_path / "scrambled" / "deform" / "last.ckpt")
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_with_networks_of_another_size_is_a_clear_error(crops, tmp_path):
+    first = _cli("train", "deform", "--config", SMOKE, "--data", crops, "--out", tmp_path, "--quiet",
+                 "--set", "deform.optim.epochs=1", "--set", "deform.optim.max_steps_per_epoch=1")  # fmt: skip
+    assert first.returncode == 0, first.stderr
+    other = _cli("train", "deform", "--config", SMOKE, "--data", crops, "--out", tmp_path, "--quiet",
+                 "--resume", "--set", "deform.model.head=[16]")  # fmt: skip
+    assert (
+        other.returncode == 2
+        and "cannot resume" in other.stderr
+        and "Traceback" not in other.stderr
+    )

@@ -21,7 +21,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--depth", type=Path, required=True, help="depth image: 16-bit PNG (mm) or EXR (m)"
     )
     parser.add_argument(
-        "--mask", type=Path, required=True, help="instance mask PNG (255 background, ids 1..)"
+        "--mask",
+        type=Path,
+        required=True,
+        help="instance mask PNG (ids 1..254; 0 and 255 background)",
     )
     parser.add_argument(
         "--intrinsics",
@@ -72,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"mask {args.mask} is {mask.shape[1]}x{mask.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}"
         )
-    ids = [int(i) for i in np.unique(mask) if i != 255]
+    ids = [int(i) for i in np.unique(mask) if i not in (0, 255)]  # both mean background
     if not ids:
-        raise InputError(f"{args.mask}: no instance in the mask (all 255)")
+        raise InputError(f"{args.mask}: no instance in the mask (only 0/255 background)")
     backend.init()
     estimator = PoseEstimator.from_checkpoint(args.model, refine=args.refine)
     results, boxes = [], []

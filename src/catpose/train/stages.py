@@ -389,15 +389,14 @@ class RegisterStage:
                 rot.append(180.0)
                 trans.append(math.inf)
                 continue
-            with torch.enable_grad():  # the renderers build graphs; cheap to discard
-                g = self.geometric(
-                    result.similarity[0],
-                    deformed[0],
-                    self.templates.get(item["category"])["faces"],
-                    batch["points"][0].to(self.device),
-                    item["intrinsics"],
-                    seed=index,
-                )
+            g = self.geometric(
+                result.similarity[0],
+                deformed[0],
+                self.templates.get(item["category"])["faces"],
+                batch["points"][0].to(self.device),
+                item["intrinsics"],
+                seed=index,
+            )
             geo.append(float(g.loss))
             truth = item["ground_truth"]
             predicted = result.similarity[0].matrix().double().cpu().numpy()

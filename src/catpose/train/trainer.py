@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from catpose.errors import CatposeError
+from catpose.errors import CatposeError, ConfigError
 from catpose.io.atomic import ensure_directory
 from catpose.train.batches import collate_crops, epoch_batches
 from catpose.train.checkpoints import load_checkpoint, save_checkpoint
@@ -105,9 +105,15 @@ def train_stage(
     last_path = folder / "last.ckpt"
     if resume and last_path.is_file():
         state = load_checkpoint(last_path, stage.name)
-        module.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
+        try:
+            module.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise ConfigError(
+                f"{last_path}: cannot resume, the checkpoint does not fit this recipe's networks "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0]})"
+            ) from None
         p = state["progress"]
         epoch, step_in_epoch, global_step = p["epoch"], p["step_in_epoch"], p["global_step"]
         skipped, best = p["skipped"], p["best_val_loss"]
