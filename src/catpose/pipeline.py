@@ -18,7 +18,7 @@ import torch
 
 from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
-from catpose.models import DeformNet, RegistrationNet
+from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.shapes import category_info, template
 
 __all__ = ["REFINEMENTS", "PoseResult", "PoseEstimator", "box_pose"]
@@ -211,15 +211,13 @@ class PoseEstimator:
             tpl = as_point_template(tpl, seed=self.config.seed)
         vertices = tpl.vertices.float()[None]
         deformed = vertices + self.deform_net(vertices, points) if deform else vertices
-        from catpose.train.stages import _surface_points
-
         if tpl.faces is None:
             from catpose.models import PointTemplate
 
             mesh = PointTemplate(deformed[0].double())
         else:
             mesh = TriangleMesh(deformed[0].double(), tpl.faces)
-        mesh_points = _surface_points(
+        mesh_points = surface_points(
             deformed[0], tpl.faces, self.config.register.mesh_points, generator
         )[None]
         if isinstance(self.registration_net, RegistrationNet):

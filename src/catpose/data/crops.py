@@ -101,7 +101,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         coarse_points: Coarse clouds larger than this are subsampled to it (seeded per item).
         bop_categories: BOP layout: the category of each object id (objects without one
             are left out), e.g. ``{1: "can", 14: "mug"}``.
-        bop_models: BOP layout: the ``models`` folder (``obj_XXXXXX.ply`` in mm), needed
+        bop_models: BOP layout: the ``models`` folder (``obj_NNNNNN.ply`` in mm), needed
             for ground truth: poses are re-expressed for the normalised object frame
             (bounding-box centre, unit diagonal).
 

@@ -30,7 +30,6 @@ from catpose.eval.nocs_metrics import (
     Detection,
     GroundTruthBox,
     ap_curves,
-    is_symmetric,
     summarize,
 )
 from catpose.eval.shape_metrics import shape_chamfer
@@ -95,6 +94,15 @@ class Evaluation:
     methods: dict[str, MethodResult]
     frames: dict[str, dict] = field(default_factory=dict)
     protocol: str = "category"
+    _curves: dict = field(default_factory=dict, repr=False)
+
+    def curves(self, name: str):
+        """The AP curves of one method (computed once: each needs every 3D IoU)."""
+        if name not in self._curves:
+            self._curves[name] = ap_curves(
+                self.methods[name].detections, self.truths, self.iou_mode
+            )
+        return self._curves[name]
 
     def metrics(self) -> dict:
         """The ``metrics.json`` mapping (DESIGN's schema, plus ADD/ADD-S AUC, time, failures)."""
@@ -105,7 +113,7 @@ class Evaluation:
             "methods": {},
         }
         for name, result in self.methods.items():
-            summary = summarize(ap_curves(result.detections, self.truths, self.iou_mode))
+            summary = summarize(self.curves(name))
             for category, values in summary["per_category"].items():
                 values["CD"] = float(np.mean(result.chamfer.get(category, [np.nan])))
             cds = [v["CD"] for v in summary["per_category"].values() if np.isfinite(v["CD"])]
@@ -199,6 +207,7 @@ def evaluate(
         base = template(category)
         if protocol == "instance":
             base = _perturbed_instance(true_mesh, truth.mesh, cage_strength)
+        template_cd = shape_chamfer(base, true_mesh, 2048, index)  # the same for every method
         for name in methods:
             result = evaluation.methods[name]
             start = time.perf_counter()
@@ -223,14 +232,11 @@ def evaluate(
             result.chamfer.setdefault(category, []).append(
                 shape_chamfer(mesh, true_mesh, 2048, index)
             )
-            result.template_chamfer.setdefault(category, []).append(
-                shape_chamfer(base, true_mesh, 2048, index)
-            )
+            result.template_chamfer.setdefault(category, []).append(template_cd)
             predicted = pose.matrix().double().numpy()
-            result.add.append(add(model_points * 1.0, predicted, truth.sRT.numpy()))
+            result.add.append(add(model_points, predicted, truth.sRT.numpy()))
             result.add_s.append(add_s(model_points, predicted, truth.sRT.numpy()))
             evaluation.frames[frame]["instances"].append(
-                {"method": name, "srt": srt, "extents": extents, "truth_srt": truth.sRT.numpy(), "truth_extents": box_size,
-                 "symmetric": is_symmetric(category, truth.handle_visible)}
+                {"method": name, "srt": srt, "extents": extents, "truth_srt": truth.sRT.numpy(), "truth_extents": box_size}
             )  # fmt: skip
     return evaluation

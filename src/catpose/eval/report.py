@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from catpose.eval.nocs_metrics import SUMMARY_METRICS, ap_curves
+from catpose.eval.nocs_metrics import SUMMARY_METRICS
 from catpose.io.atomic import atomic_write_text, ensure_directory
 
 __all__ = ["write_report", "summary_table"]
@@ -95,8 +95,8 @@ def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays
     metrics = evaluation.metrics()
     atomic_write_text(out / "metrics.json", json.dumps(_finite(metrics), indent=1) + "\n")
     main = "ours" if "ours" in evaluation.methods else next(iter(evaluation.methods))
-    for name, result in evaluation.methods.items():
-        curves = ap_curves(result.detections, evaluation.truths, evaluation.iou_mode)
+    for name in evaluation.methods:
+        curves = evaluation.curves(name)
         plot_ap_curves(
             curves,
             out / ("mAP.png" if name == main else f"mAP_{name.replace('+', '_')}.png"),

@@ -5,6 +5,7 @@ from catpose.models.ablations import (
     DirectPoseRegressor,
     PointTemplate,
     as_point_template,
+    surface_points,
     template_points,
 )
 from catpose.models.deform import DeformNet, DeformNetConfig
@@ -27,6 +28,7 @@ __all__ = [
     "DirectPoseRegressor",
     "PointTemplate",
     "as_point_template",
+    "surface_points",
     "template_points",
     "DeformNet",
     "DeformNetConfig",

@@ -41,6 +41,15 @@ class PointTemplate:
     faces: None = None
 
 
+def surface_points(vertices, faces, n: int, generator: torch.Generator) -> torch.Tensor:
+    """``n`` area-uniform points on a mesh, or ``n`` random points (with replacement) of a
+    point template (``faces`` None, Ours-P)."""
+    if faces is None:
+        index = torch.randint(vertices.shape[0], (n,), generator=generator)
+        return vertices[index.to(vertices.device)]
+    return sample_surface(vertices, faces, n, generator)
+
+
 def as_point_template(mesh, n: int = POINT_TEMPLATE_SIZE, seed: int = 0) -> PointTemplate:
     """``n`` area-uniform surface points of a mesh as a :class:`PointTemplate`."""
     if getattr(mesh, "faces", None) is None:

@@ -24,6 +24,10 @@ class CropSubset:
         every = self.dataset.categories
         return [every[i] for i in self.indices]
 
+    def truth_mesh(self, truth):
+        """The instance mesh of a ground truth (see :meth:`ObjectCropDataset.truth_mesh`)."""
+        return self.dataset.truth_mesh(truth)
+
     def __len__(self) -> int:
         return len(self.indices)
 

@@ -27,7 +27,6 @@ from catpose.geometry import (
     Similarity,
     chamfer_distance,
     face_adjacency,
-    load_mesh,
     sample_surface,
     uniform_laplacian,
 )
@@ -39,7 +38,13 @@ from catpose.losses import (
     normal_consistency,
     weighted_correspondence_loss,
 )
-from catpose.models import DeformNet, DirectPoseRegressor, RegistrationNet, template_points
+from catpose.models import (
+    DeformNet,
+    DirectPoseRegressor,
+    RegistrationNet,
+    surface_points,
+    template_points,
+)
 from catpose.render.crops import ObjectCropRenderer, crop_renderer_for
 from catpose.shapes import template
 from catpose.train.config import TrainConfig
@@ -108,16 +113,6 @@ def build_registration(config: TrainConfig) -> nn.Module:
     if config.register.model_kind == "direct":
         return DirectPoseRegressor(config.register.model.backbone)
     return RegistrationNet(config.register.model)
-
-
-def _surface_points(vertices, faces, n: int, generator: torch.Generator) -> torch.Tensor:
-    """``n`` points on a deformed mesh (area-uniform), or a random subset of a point
-    template's points (``faces`` None, Ours-P)."""
-    if faces is None:
-        return vertices[
-            torch.randint(vertices.shape[0], (n,), generator=generator).to(vertices.device)
-        ]
-    return sample_surface(vertices, faces, n, generator)
 
 
 def _unwrap(module: nn.Module) -> nn.Module:
@@ -200,7 +195,7 @@ class DeformStage:
             item = dataset[index]
             tpl = self.templates.get(item["category"])
             deformed = self.deformed(net, item["category"], item["points"][None].to(self.device))[0]
-            truth_mesh = load_mesh(dataset.root / item["ground_truth"].mesh)
+            truth_mesh = dataset.truth_mesh(item["ground_truth"])
             truth = sample_surface(truth_mesh.vertices.float(), truth_mesh.faces, 2048, generator)
             if tpl["faces"] is None:
                 surface, surface_tpl = deformed, tpl["vertices"]
@@ -287,7 +282,7 @@ class RegisterStage:
         indices = batch.get("indices", list(range(points.shape[0])))
         mesh_points = torch.stack(
             [
-                _surface_points(
+                surface_points(
                     deformed[i],
                     tpl["faces"],
                     cfg.mesh_points,
@@ -308,7 +303,7 @@ class RegisterStage:
         if self.config.register.render.renderer == "none":  # the "no rendering" ablation:
             # the whole posed mesh against the partial observation (no visibility)
             generator = torch.Generator().manual_seed(int(seed) % (2**63))
-            surface = _surface_points(deformed, faces, self.config.register.mesh_points, generator)
+            surface = surface_points(deformed, faces, self.config.register.mesh_points, generator)
             posed = similarity.apply(surface)
             loss = chamfer_distance(posed, points.to(posed.dtype))
             return GeometricConsistency(loss, posed.detach(), False)
