@@ -36,6 +36,7 @@ __all__ = [
     "geometric_consistency_loss",
     "GeometricConsistency",
     "coverage_weighted_chamfer",
+    "correspondence_contrastive_loss",
 ]
 
 
@@ -121,6 +122,57 @@ def weighted_correspondence_loss(
     """
     residual = ((similarity.apply(mesh_points) - observed_points) ** 2).sum(-1)
     return (weights * residual).mean(-1)
+
+
+def correspondence_contrastive_loss(
+    mesh_features: torch.Tensor,
+    observed_features: torch.Tensor,
+    mesh_points: torch.Tensor,
+    observed_object_points: torch.Tensor,
+    radius: float,
+    temperature: float,
+) -> torch.Tensor:
+    """Multi-positive InfoNCE on features of points whose correspondence is known.
+
+    Observed point ``j`` (object-frame place ``x_j``) should be nearest in feature space
+    to the mesh points within ``radius`` of ``x_j``; each mesh point with an observed
+    point within ``radius`` (a visible one) should be nearest to those. For each query,
+    ``-log(sum over positives / sum over all)`` of ``exp(<f_p, f_q> / temperature)``; the
+    two directions are averaged.
+
+    Args:
+        mesh_features: ``(B, M, C)`` L2-normalised.
+        observed_features: ``(B, N, C)`` L2-normalised.
+        mesh_points: ``(B, M, 3)`` object frame.
+        observed_object_points: ``(B, N, 3)`` the observed points' places on the mesh,
+            object frame.
+        radius: Positive-pair radius (object units); each query's nearest point is a
+            positive too, so no query is left without one.
+        temperature: Softmax temperature.
+
+    Returns:
+        ``(B,)``.
+    """
+    if temperature <= 0 or radius <= 0:
+        raise InputError("the contrastive loss needs a positive radius and temperature")
+    distance = torch.cdist(mesh_points, observed_object_points.to(mesh_points))  # (B, M, N)
+    positive = distance <= radius
+    positive |= distance == distance.amin(dim=1, keepdim=True)  # nearest mesh point of each q
+    logits = (mesh_features @ observed_features.transpose(1, 2)) / temperature
+    # a finite fill: rows without positives must not backpropagate exp(-inf + inf) = NaN
+    far = -1e4
+    # observed -> mesh: every observed point has a positive
+    masked = logits.masked_fill(~positive, far)
+    to_mesh = torch.logsumexp(logits, dim=1) - torch.logsumexp(masked, dim=1)  # (B, N)
+    # mesh -> observed: only mesh points that are seen
+    near = distance <= radius
+    visible = near.any(dim=2)  # (B, M)
+    to_observed = torch.logsumexp(logits, dim=2) - torch.logsumexp(
+        logits.masked_fill(~near, far), dim=2
+    )
+    to_observed = torch.where(visible, to_observed, torch.zeros_like(to_observed))
+    seen = visible.sum(dim=1).clamp_min(1)
+    return 0.5 * (to_mesh.mean(dim=1) + to_observed.sum(dim=1) / seen)
 
 
 @dataclass(frozen=True)

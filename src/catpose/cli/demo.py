@@ -1,140 +1,201 @@
-"""``catpose demo``: render the mug template at a pose with Mitsuba and write its depth.
+"""``catpose demo``: the whole method end to end on a fresh machine.
 
-Until the end-to-end pipeline lands this is the smallest real job exercising the
-whole stack: the backend (libLLVM check, variant, threads), the geometry core
-(NOCS normalisation, a similarity pose, back-projection) and Mitsuba ray casting,
-with a self-check of the result against trimesh.
+Synthetic training and test scenes (disjoint seeds) -> coarse point clouds -> both
+self-supervised training stages with ``training/cpu.yaml`` -> evaluation of Ours,
+Ours+ICP and the ICP baseline on the test scenes -> ``RUN/metrics.json``,
+``report.md``, ``mAP.png`` and ``overlays/`` and the summary table on stdout. ``RUN``
+(default ``runs/demo``) is then a model folder for ``catpose estimate`` and
+``catpose eval --model``. Each step is skipped when its output is complete, so an
+interrupted demo continues where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import torch
+__all__ = ["add_parser", "run", "DemoStep", "demo_steps"]
 
-__all__ = ["add_parser", "run"]
+_REPO = Path(__file__).resolve().parents[3]
+
+
+def _shipped(relative: str) -> Path:
+    return _REPO / relative
 
 
 def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser(
         "demo",
-        help="render the mug template with Mitsuba and write its depth image",
+        help="generate data, train both stages, evaluate against ICP (about 15 min on 2 cores)",
         description=(
-            "Render the mug template (NOCS object frame) at a known pose with Mitsuba's LLVM "
-            "backend and write the depth image (16-bit PNG in mm, float EXR in m), a preview, "
-            "the posed mesh and the pose, then check the depth against trimesh ray casting."
+            "End to end on synthetic scenes: render training and disjoint test scenes with "
+            "Mitsuba, build the coarse point clouds, train the deformation and registration "
+            "stages without pose labels (training/cpu.yaml), evaluate Ours, Ours+ICP and the "
+            "ICP baseline on the test scenes and write OUT/metrics.json, report.md, mAP.png "
+            "and overlays/. OUT is then usable as --model for `catpose estimate` and "
+            "`catpose eval`. Finished steps are reused when run again."
         ),
     )
     parser.add_argument(
-        "--out", type=Path, default=Path("runs/demo"), help="output folder (default: runs/demo)"
+        "--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)"
     )
     parser.add_argument(
-        "--intrinsics", default="nocs-real", help="nocs-real | nocs-camera | fx,fy,cx,cy[,w,h]"
+        "--spec", type=Path, default=_shipped("scenes/demo.yaml"), help="scene spec YAML"
     )
     parser.add_argument(
-        "--distance", type=float, default=0.6, help="object distance from the camera in m"
+        "--config", type=Path, default=_shipped("training/cpu.yaml"), help="training recipe"
     )
+    parser.add_argument("--train-scenes", type=int, default=40, help="training scenes (40)")
+    parser.add_argument("--test-scenes", type=int, default=10, help="test scenes (10)")
     parser.add_argument(
-        "--size", type=float, default=0.15, help="metric bounding-box diagonal in m"
+        "--coarse-views", type=int, default=8, help="views fused per coarse cloud (8)"
     )
+    parser.add_argument("--workers", type=int, default=2, help="scene rendering processes (2)")
     parser.add_argument(
-        "--samples-per-axis", type=int, default=2, help="n for n x n rays per pixel"
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="recipe override"
     )
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
 
+@dataclass
+class DemoStep:
+    """One step of the demo.
+
+    Attributes:
+        name: What it does.
+        argv: The ``catpose`` command that does it.
+        done: Its output is complete (the step is skipped).
+        nominal_s: Its duration on the reference machine (2 cores), for the ETA.
+    """
+
+    name: str
+    argv: list[str]
+    done: bool
+    nominal_s: float
+
+
+def _trained(stage_folder: Path, config: Path, overrides: list[str]) -> bool:
+    """The stage's last checkpoint has finished every epoch of the recipe."""
+    from catpose.errors import CatposeError
+    from catpose.train import load_checkpoint, load_config
+
+    last = stage_folder / "last.ckpt"
+    if not last.is_file():
+        return False
+    try:
+        recipe = load_config(config, overrides)
+        epochs = getattr(recipe, stage_folder.name).optim.epochs
+        state = load_checkpoint(last, stage_folder.name)
+    except CatposeError:
+        return False
+    progress = state["progress"]
+    return progress["epoch"] >= epochs and progress["step_in_epoch"] == 0
+
+
+def _frames(folder: Path) -> int:
+    return len(list(folder.glob("*_gt.json"))) if folder.is_dir() else 0
+
+
+def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
+    """The demo's steps for ``args`` (what is done already is marked)."""
+    from catpose.scenes.spec import load_spec
+
+    out, spec = args.out, load_spec(args.spec)
+    train, test = out / "data" / "train", out / "data" / "test"
+    q = ["--quiet"] if args.quiet else []
+    sets = [x for s in args.set for x in ("--set", s)]
+    views = spec.views
+    return [
+        DemoStep(
+            f"render {args.train_scenes} training scenes",
+            ["synth", "--spec", str(args.spec), "--out", str(train), "--num-scenes",
+             str(args.train_scenes), "--workers", str(args.workers), *q],
+            _frames(train) >= args.train_scenes * views, 0.3 * args.train_scenes,
+        ),
+        DemoStep(
+            f"render {args.test_scenes} test scenes (other seeds)",
+            ["synth", "--spec", str(args.spec), "--out", str(test), "--num-scenes",
+             str(args.test_scenes), "--seed", "1000000", "--workers", str(args.workers), *q],
+            _frames(test) >= args.test_scenes * views, 0.3 * args.test_scenes,
+        ),
+        DemoStep(
+            "fuse coarse point clouds",
+            ["coarse-pc", "--data", str(train), "--views", str(args.coarse_views), *q],
+            (train / "coarse" / "summary.json").is_file(), 2.0 * args.train_scenes,
+        ),
+        DemoStep(
+            "train stage 1: deformation",
+            ["train", "deform", "--config", str(args.config), "--data", str(train),
+             "--out", str(out), "--resume", *sets, *q],
+            _trained(out / "deform", args.config, args.set), 170.0,
+        ),
+        DemoStep(
+            "train stage 2: registration through rendering",
+            ["train", "register", "--config", str(args.config), "--data", str(train),
+             "--out", str(out), "--deform", str(out / "deform" / "last.ckpt"), "--resume",
+             *sets, *q],
+            _trained(out / "register", args.config, args.set), 420.0,
+        ),
+        DemoStep(
+            "evaluate Ours, Ours+ICP and ICP on the test scenes",
+            ["eval", "--data", str(test), "--model", str(out), "--out", str(out),
+             "--methods", "ours,ours+icp,icp", *q],
+            False, 80.0,
+        ),
+    ]  # fmt: skip
+
+
+def _clock(seconds: float) -> str:
+    seconds = max(0, int(round(seconds)))
+    return f"{seconds // 60}:{seconds % 60:02d}"
+
+
 def run(args: argparse.Namespace) -> int:
-    from catpose import backend
+    from catpose.cli import main
     from catpose.errors import InputError
-    from catpose.geometry import (
-        Intrinsics,
-        Similarity,
-        axis_angle_to_matrix,
-        backproject,
-        save_mesh,
-    )
     from catpose.io.atomic import atomic_write_text, ensure_directory
-    from catpose.io.exr import write_depth_exr
-    from catpose.io.images import write_depth_png, write_depth_preview
-    from catpose.render import raycast_depth
-    from catpose.shapes import template
 
-    if args.distance <= 0 or args.size <= 0:
-        raise InputError("--distance and --size must be positive")
-    out = ensure_directory(args.out)
-    intrinsics = Intrinsics.parse(args.intrinsics)
+    for name in ("train_scenes", "test_scenes", "coarse_views", "workers"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name.replace('_', '-')} must be at least 1")
+    ensure_directory(args.out)
+    steps = demo_steps(args)
     started = time.perf_counter()
-    info = backend.init()
-    print(
-        f"backend: Mitsuba {info.mitsuba_version} ({info.variant}), Dr.Jit {info.drjit_version}, "
-        f"{info.threads} threads, libLLVM {info.libllvm.major if info.libllvm else '-'}"
-    )
-    mesh = template("mug")
-    # Upright on a table seen from 35 degrees above, turned 40 degrees about its axis:
-    # object +y (up) maps to camera (0, -cos e, -sin e), i.e. up in the image.
-    elevation, yaw = math.radians(35.0), math.radians(40.0)
-    rotation = axis_angle_to_matrix(
-        torch.tensor([math.pi + elevation, 0.0, 0.0])
-    ) @ axis_angle_to_matrix(torch.tensor([0.0, yaw, 0.0]))
-    pose = Similarity(torch.tensor(args.size), rotation, torch.tensor([0.02, 0.03, args.distance]))
-    posed = pose.apply(mesh.vertices)
-    print(
-        f"mesh: mug template, {mesh.num_vertices} vertices, {mesh.num_faces} faces, "
-        f"pose s={args.size:.3f} m, t=({0.02:.2f}, {0.03:.2f}, {args.distance:.2f}) m"
-    )
-    render_start = time.perf_counter()
-    result = raycast_depth(posed, mesh.faces, intrinsics, samples_per_axis=args.samples_per_axis)
-    render_ms = 1e3 * (time.perf_counter() - render_start)
-    depth = result.depth.numpy()
-    covered = depth > 0
-    if not covered.any():
-        raise InputError("the object is out of view; change --distance or --intrinsics")
-    print(
-        f"render: {intrinsics.width}x{intrinsics.height}, {args.samples_per_axis**2} rays/pixel, "
-        f"{int(covered.sum())} pixels hit, "
-        f"depth {depth[covered].min():.4f}-{depth[covered].max():.4f} m, "
-        f"{render_ms:.0f} ms (including the BVH build)"
-    )
-
-    # Self-check: back-projected pixels must lie on the posed mesh (trimesh proximity).
-    full = (result.coverage >= 1.0) & (result.depth > 0)
-    points = backproject(result.depth, intrinsics, mask=full)
-    posed_mesh = mesh.with_vertices(posed)
-    import trimesh
-
-    _, distance, _ = trimesh.proximity.closest_point(
-        posed_mesh.to_trimesh(), points.double().numpy()
+    speed = 1.0  # measured / nominal so far, for the ETA
+    spent_nominal = spent = 0.0
+    timings = {}
+    for number, step in enumerate(steps, 1):
+        remaining = sum(s.nominal_s for s in steps[number - 1 :] if not s.done) * speed
+        header = f"[{number}/{len(steps)}] {step.name}"
+        if step.done:
+            print(f"{header}: done already, reused", flush=True)
+            continue
+        print(
+            f"{header}  (elapsed {_clock(time.perf_counter() - started)}, "
+            f"ETA {_clock(remaining)} for the rest)",
+            flush=True,
+        )
+        print(f"    catpose {' '.join(step.argv)}", flush=True)
+        begin = time.perf_counter()
+        code = main(step.argv)
+        took = time.perf_counter() - begin
+        timings[step.name] = round(took, 1)
+        if code != 0:
+            print(f"catpose demo: step {number} ({step.name}) failed; re-run to continue")
+            return code
+        spent, spent_nominal = spent + took, spent_nominal + step.nominal_s
+        speed = spent / spent_nominal
+    total = time.perf_counter() - started
+    atomic_write_text(
+        args.out / "demo.json",
+        json.dumps({"seconds": round(total, 1), "steps": timings}, indent=1) + "\n",
     )
     print(
-        f"check: {len(points)} fully covered pixels back-projected; distance to the mesh "
-        f"median {1e3 * np.median(distance):.3f} mm, 99th percentile "
-        f"{1e3 * np.percentile(distance, 99):.3f} mm "
-        f"(pixels straddling a depth edge average two surfaces)"
-    )
-
-    write_depth_png(out / "depth.png", depth)
-    write_depth_exr(out / "depth.exr", depth)
-    write_depth_preview(out / "depth_preview.png", depth)
-    save_mesh(out / "mesh.obj", mesh)
-    record = {
-        "intrinsics": {
-            "fx": intrinsics.fx, "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy,
-            "width": intrinsics.width, "height": intrinsics.height,
-        },
-        "sRT": pose.matrix().tolist(),
-        "mesh": "mesh.obj",
-        "pixels_hit": int(covered.sum()),
-        "max_backprojection_error_m": float(distance.max()),
-    }  # fmt: skip
-    atomic_write_text(out / "pose.json", json.dumps(record, indent=2) + "\n")
-    print(
-        f"wrote {out}/depth.png (uint16 mm), depth.exr (float32 m), depth_preview.png, "
-        f"mesh.obj (object frame), pose.json (sRT object->camera) in "
-        f"{time.perf_counter() - started:.1f} s"
+        f"demo finished in {_clock(total)}; report {args.out / 'report.md'}; try "
+        f"`catpose estimate --model {args.out} ...` on your own depth images"
     )
     return 0

@@ -98,6 +98,9 @@ class RegistrationResult(NamedTuple):
         best_group: ``(B,)`` the chosen group.
         matches: The :class:`Matches` (indices included).
         valid: ``(B,)`` False where every group was degenerate.
+        mesh_features: ``(B, M, C)`` the L2-normalised features matched (None when the
+            result was built without them).
+        observed_features: ``(B, N, C)``.
     """
 
     similarity: Similarity
@@ -108,6 +111,8 @@ class RegistrationResult(NamedTuple):
     best_group: torch.Tensor
     matches: Matches
     valid: torch.Tensor
+    mesh_features: torch.Tensor | None = None
+    observed_features: torch.Tensor | None = None
 
 
 def _ratio_nearest(distance: torch.Tensor, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -374,6 +379,8 @@ def register_from_features(
         fit.best_group,
         matches,
         fit.valid,
+        mesh_features,
+        observed_features,
     )
 
 

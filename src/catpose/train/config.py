@@ -20,6 +20,7 @@ from catpose.errors import ConfigError, CorruptFileError, MissingFileError
 from catpose.losses import DeformLossWeights, RegisterLossWeights
 from catpose.models.deform import DeformNetConfig
 from catpose.models.registration import RegistrationConfig
+from catpose.train.template_views import TemplateViewConfig
 
 __all__ = [
     "DataConfig",
@@ -133,6 +134,9 @@ class RegisterStageConfig:
         model_kind: ``correspondence`` (RegistrationNet, the method) or ``direct`` (the
             "no registration" ablation: a pose regressed from global features by
             :class:`~catpose.models.DirectPoseRegressor` on ``model.backbone``; no L_wcorr).
+        template_views: Label-free correspondence supervision from rendered views of
+            the deformed template (:mod:`catpose.train.template_views`; weight 0 is the
+            paper's loss alone).
     """
 
     model: RegistrationConfig = field(default_factory=RegistrationConfig)
@@ -141,6 +145,7 @@ class RegisterStageConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     mesh_points: int = 1024
     model_kind: str = "correspondence"
+    template_views: TemplateViewConfig = field(default_factory=TemplateViewConfig)
 
 
 @dataclass

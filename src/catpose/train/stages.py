@@ -33,6 +33,7 @@ from catpose.geometry import (
 from catpose.losses import (
     GeometricConsistency,
     chamfer_loss,
+    correspondence_contrastive_loss,
     geometric_consistency_loss,
     mesh_laplacian_loss,
     normal_consistency,
@@ -46,8 +47,9 @@ from catpose.models import (
     template_points,
 )
 from catpose.render.crops import ObjectCropRenderer, crop_renderer_for
-from catpose.shapes import template
+from catpose.shapes import category_info, template
 from catpose.train.config import TrainConfig
+from catpose.train.template_views import render_template_view
 
 __all__ = [
     "DeformStage",
@@ -117,6 +119,19 @@ def build_registration(config: TrainConfig) -> nn.Module:
 
 def _unwrap(module: nn.Module) -> nn.Module:
     return module.module if hasattr(module, "module") else module
+
+
+def _take(result, count: int):
+    """The first ``count`` rows of a :class:`~catpose.models.RegistrationResult`."""
+    fields = {}
+    for name, value in result._asdict().items():
+        if isinstance(value, Similarity):
+            fields[name] = value[:count]
+        elif isinstance(value, tuple):  # Matches
+            fields[name] = type(value)(*(v[:count] for v in value))
+        else:
+            fields[name] = None if value is None else value[:count]
+    return type(result)(**fields)
 
 
 class DeformStage:
@@ -271,9 +286,8 @@ class RegisterStage:
             )
         return self._renderers[intrinsics]
 
-    def forward(self, net: nn.Module, batch: dict, step: int):
-        """Deform (frozen), sample, register. Returns ``(deformed, result)``."""
-        cfg = self.config.register
+    def _deform_and_sample(self, batch: dict, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Frozen deformation and the registered mesh points: ``(B, V, 3)``, ``(B, M, 3)``."""
         points = batch["points"].to(self.device)
         tpl = self.templates.get(batch["category"])
         vertices = tpl["vertices"].to(self.device)[None].expand(points.shape[0], -1, -1)
@@ -285,17 +299,59 @@ class RegisterStage:
                 surface_points(
                     deformed[i],
                     tpl["faces"],
-                    cfg.mesh_points,
+                    self.config.register.mesh_points,
                     step_generator(self.config.seed, step, 2 * j + 1),
                 )
                 for i, j in enumerate(indices)
             ]
         )
+        return deformed, mesh_points
+
+    def _groups(self, batch: dict, step: int, stream: int = 0) -> list[torch.Generator]:
+        indices = batch.get("indices", list(range(batch["points"].shape[0])))
+        return [step_generator(self.config.seed + stream, step, 2 * j + 2) for j in indices]
+
+    def forward(self, net: nn.Module, batch: dict, step: int):
+        """Deform (frozen), sample, register. Returns ``(deformed, result)``."""
+        points = batch["points"].to(self.device)
+        deformed, mesh_points = self._deform_and_sample(batch, step)
         if self.config.register.model_kind == "direct":
             similarity = net(mesh_points, points)
             return deformed, DirectResult(similarity, torch.ones(points.shape[0], dtype=torch.bool))
-        groups = [step_generator(self.config.seed, step, 2 * j + 2) for j in indices]
-        return deformed, net(mesh_points, points, generator=groups)
+        return deformed, net(mesh_points, points, generator=self._groups(batch, step))
+
+    def template_views(self, batch: dict, step: int, deformed: torch.Tensor):
+        """Rendered views of each deformed template (:mod:`catpose.train.template_views`).
+
+        Returns:
+            ``(points (B, N, 3), object_points (B, N, 3), ok (B,))``; where a view was out
+            of sight its rows repeat the real crop and ``ok`` is False.
+        """
+        cfg = self.config.register.template_views
+        faces = self.templates.get(batch["category"])["faces"]
+        points = batch["points"]
+        indices = batch.get("indices", list(range(points.shape[0])))
+        info = category_info(batch["category"])
+        symmetric = info.symmetric and info.name != "mug"  # a mug's handle breaks it
+        rows, places, ok = [], [], []
+        for i, j in enumerate(indices):
+            generator = step_generator(self.config.seed + 1_000_003, step, j)
+            view = render_template_view(
+                deformed[i].cpu(), faces, points[i], batch["intrinsics"][i], points.shape[1],
+                cfg, generator, symmetric,
+            )  # fmt: skip
+            ok.append(view is not None)
+            rows.append(points[i] if view is None else view.points)
+            places.append(torch.zeros_like(points[i]) if view is None else view.object_points)
+        to = self.device
+        return torch.stack(rows).to(to), torch.stack(places).to(to), torch.tensor(ok, device=to)
+
+    def _uses_template_views(self) -> bool:
+        return (
+            self.config.register.template_views.weight > 0
+            and self.config.register.model_kind == "correspondence"
+            and not self.point_template
+        )
 
     def geometric(
         self, similarity: Similarity, deformed: torch.Tensor, faces, points, intrinsics, seed
@@ -321,9 +377,44 @@ class RegisterStage:
         )
 
     def loss(self, batch: dict, step: int) -> tuple[torch.Tensor, dict[str, float]]:
-        """One step's ``L_pose`` and its parts."""
+        """One step's ``L_pose`` (plus the template-view term when configured) and its
+        parts."""
+        if not self._uses_template_views():
+            return self._paper_loss(self.forward(self.net, batch, step), batch, step)
+        cfg = self.config.register.template_views
+        points = batch["points"].to(self.device)
+        b = points.shape[0]
+        deformed, mesh_points = self._deform_and_sample(batch, step)
+        view_points, view_places, ok = self.template_views(batch, step, deformed)
+        warmup = step < cfg.warmup_steps
+        if warmup:  # template views only: no rendering
+            result = self.net(mesh_points, view_points, generator=self._groups(batch, step, 1))
+            fm, fo = result.mesh_features, result.observed_features
+        else:  # one forward for both (DDP allows one per backward)
+            result = self.net(
+                torch.cat([mesh_points, mesh_points]),
+                torch.cat([points, view_points]),
+                generator=self._groups(batch, step) + self._groups(batch, step, 1),
+            )
+            fm, fo = result.mesh_features[b:], result.observed_features[b:]
+        l_views = correspondence_contrastive_loss(
+            fm, fo, mesh_points, view_places, cfg.radius, cfg.temperature
+        )
+        l_views = (l_views * ok).sum() / ok.sum().clamp_min(1)
+        if warmup:
+            loss = cfg.weight * l_views
+            return loss, {"loss": float(loss.detach()), "views": float(l_views.detach())}
+        real = _take(result, b)
+        loss, parts = self._paper_loss((deformed, real), batch, step)
+        if not math.isfinite(parts["loss"]):
+            return loss, parts
+        loss = loss + cfg.weight * l_views
+        return loss, {**parts, "loss": float(loss.detach()), "views": float(l_views.detach())}
+
+    def _paper_loss(self, forwarded, batch: dict, step: int):
+        """``L_pose = 10 L_geo + 0.1 L_wcorr`` of a registration ``(deformed, result)``."""
         cfg = self.config.register
-        deformed, result = self.forward(self.net, batch, step)
+        deformed, result = forwarded
         faces = self.templates.get(batch["category"])["faces"]
         points = batch["points"].to(self.device)
         geo, empty = [], 0
