@@ -109,6 +109,37 @@ def test_group_selection_picks_an_uncorrupted_group():
     )
 
 
+def test_consensus_selection_with_noisy_inliers_refits_on_all_inliers():
+    g = torch.Generator().manual_seed(8)
+    k = 60
+    src = torch.rand(2, k, 3, generator=g, dtype=torch.float64)
+    s, rotation, t = _true_similarity(2)
+    clean = s * src @ rotation.T + t
+    noise = 0.004 * torch.randn(2, k, 3, generator=g, dtype=torch.float64)
+    dst = clean + noise
+    outliers = torch.arange(0, k, 3)  # a third of the pairs
+    dst[:, outliers] += (
+        torch.rand(2, len(outliers), 3, generator=g, dtype=torch.float64) * 0.4 + 0.1
+    )
+    weights = torch.ones(2, k, dtype=torch.float64)
+    fit = fit_groups(src, dst, weights, 40, 4, torch.Generator().manual_seed(1), consensus=0.1)
+    # oracle: weighted Procrustes (scipy-free: the closed form of umeyama) on the true inliers
+    from catpose.geometry import umeyama
+
+    inlier = torch.ones(k, dtype=torch.bool)
+    inlier[outliers] = False
+    oracle = umeyama(src[:, inlier], dst[:, inlier])
+    assert torch.allclose(fit.similarity.rotation, oracle.rotation, atol=1e-9)
+    assert torch.allclose(fit.similarity.scale, oracle.scale, atol=1e-9)
+    # the paper's selection keeps a 4-pair fit, which the noise pulls further off
+    paper = fit_groups(src, dst, weights, 40, 4, torch.Generator().manual_seed(1))
+    from catpose.geometry import geodesic_angle
+
+    err_consensus = geodesic_angle(fit.similarity.rotation, rotation[None]).max()
+    err_paper = geodesic_angle(paper.similarity.rotation, rotation[None]).max()
+    assert err_consensus < err_paper
+
+
 def test_rotations_are_proper_even_for_mirrored_correspondences():
     g = torch.Generator().manual_seed(4)
     src = torch.rand(2, 30, 3, generator=g, dtype=torch.float64)

@@ -134,7 +134,7 @@ def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
             _trained(out / "deform", args.config, args.set), 170.0,
         ),
         DemoStep(
-            "train stage 2: registration through rendering",
+            "train stage 2: registration",
             ["train", "register", "--config", str(args.config), "--data", str(train),
              "--out", str(out), "--deform", str(out / "deform" / "last.ckpt"), "--resume",
              *sets, *q],

@@ -268,11 +268,19 @@ def fit_groups(
     group_size: int,
     generator: torch.Generator | Sequence[torch.Generator] | None = None,
     estimate_scale: bool = True,
+    consensus: float = 0.0,
 ) -> GroupFit:
     """Randomised weighted Procrustes over groups of correspondences.
 
     Each group is an independent random subset of ``group_size`` of the ``K`` pairs
     (when ``groups * group_size == K`` the groups partition them instead).
+
+    With ``consensus > 0`` the groups are hypotheses scored on *all* ``K`` pairs, as in
+    RANSAC: a pair is an inlier of a group's fit when its residual, divided by the
+    fitted scale, is below ``consensus`` (object units); the group with the largest
+    weight of inliers wins (ties: the smaller own residual), and the returned
+    similarity is the weighted Procrustes on its inliers. With ``consensus = 0`` the
+    group with the smallest weighted residual on its own pairs wins (the paper).
 
     Args:
         mesh_points: ``(B, K, 3)`` source side.
@@ -282,6 +290,8 @@ def fit_groups(
         group_size: ``K_g`` (>= 3).
         generator: Random source of the groups (one generator, or one per batch row).
         estimate_scale: Fit a scale (else rigid).
+        consensus: Inlier threshold (object units) of consensus selection; 0: the
+            paper's selection.
 
     Returns:
         :class:`GroupFit`.
@@ -320,13 +330,90 @@ def fit_groups(
         if estimate_scale:
             usable = usable & torch.isfinite(fits.scale) & (fits.scale > 1e-9)
         losses = torch.where(torch.isfinite(losses) & usable, losses, torch.inf)
-        best = losses.argmin(dim=-1)
+        if consensus > 0:
+            inliers = _inliers(fits.detach(), mesh_points.detach(), observed_points.detach(),
+                               consensus)  # fmt: skip
+            support = (inliers * weights.detach().clamp_min(0)[:, None]).sum(-1)
+            support = torch.where(torch.isfinite(losses), support, -torch.inf)
+            # most support first; among equals the smaller own residual
+            ranked = support - 1e-9 * losses.clamp_max(1e6).nan_to_num(1e6)
+            best = ranked.argmax(dim=-1)
+        else:
+            best = losses.argmin(dim=-1)
     rows = torch.arange(b, device=device)
     chosen = Similarity(
         fits.scale[rows, best], fits.rotation[rows, best], fits.translation[rows, best]
     )
     valid = torch.isfinite(losses.gather(1, best[:, None])[:, 0])
+    if consensus > 0:
+        chosen, valid = _refit_on_inliers(
+            chosen, valid, mesh_points, observed_points, weights, consensus, estimate_scale
+        )
     return GroupFit(chosen, losses, best, members, valid)
+
+
+def _inliers(
+    fits: Similarity, mesh_points: torch.Tensor, observed_points: torch.Tensor, threshold: float
+) -> torch.Tensor:
+    """``(B, G, K)`` whether each pair fits each group's similarity (batch ``(B, G)``)
+    within ``threshold`` times its scale."""
+    moved = fits.apply(mesh_points[:, None])  # (B, G, K, 3)
+    residual = (moved - observed_points[:, None]).norm(dim=-1)
+    return (residual <= threshold * fits.scale.abs()[..., None]).to(mesh_points.dtype)
+
+
+def _refit_on_inliers(
+    chosen: Similarity,
+    valid: torch.Tensor,
+    mesh_points: torch.Tensor,
+    observed_points: torch.Tensor,
+    weights: torch.Tensor,
+    threshold: float,
+    estimate_scale: bool,
+) -> tuple[Similarity, torch.Tensor]:
+    """Weighted Procrustes of the chosen hypotheses' inliers (kept where too few, or
+    degenerate)."""
+    with torch.no_grad():
+        batch = Similarity(chosen.scale[:, None], chosen.rotation[:, None],
+                           chosen.translation[:, None])  # fmt: skip
+        inliers = _inliers(batch, mesh_points.detach(), observed_points.detach(), threshold)[:, 0]
+        w = weights.detach().clamp_min(0) * inliers
+        src, dst = mesh_points.detach(), observed_points.detach()
+        enough = valid & ((w > 0).sum(-1) >= 4)
+        enough &= _well_posed_weighted(src, w) & _well_posed_weighted(dst, w)
+    if not bool(enough.any()):
+        return chosen, valid
+    w_safe = torch.where(
+        enough[:, None], weights.clamp_min(0) * inliers + 1e-12, torch.ones_like(w)
+    )
+    src_safe = torch.where(enough[:, None, None], mesh_points, _spread(mesh_points))
+    dst_safe = torch.where(enough[:, None, None], observed_points, _spread(observed_points))
+    refit = umeyama(src_safe, dst_safe, w_safe, estimate_scale, check_degenerate=False)
+    pick = enough[:, None]
+    return (
+        Similarity(
+            torch.where(enough, refit.scale, chosen.scale),
+            torch.where(pick[..., None], refit.rotation, chosen.rotation),
+            torch.where(pick, refit.translation, chosen.translation),
+        ),
+        valid,
+    )
+
+
+def _well_posed_weighted(points: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` the weighted points span 3D (not collinear or coincident)."""
+    w = weights / weights.sum(-1, keepdim=True).clamp_min(1e-12)
+    centre = (w[..., None] * points).sum(-2, keepdim=True)
+    centred = (points - centre) * w[..., None].sqrt()
+    spread = torch.linalg.svdvals(centred.double())
+    return (spread[..., 0] > 1e-9) & (spread[..., 1] > 1e-4 * spread[..., 0])
+
+
+def _spread(points: torch.Tensor) -> torch.Tensor:
+    """A well-posed stand-in cloud of the shape of ``points`` (B, K, 3)."""
+    k = points.shape[1]
+    base = torch.cat([_TETRAHEDRON.to(points)] * (k // 4 + 1))[:k]
+    return base.expand_as(points)
 
 
 def register_from_features(
@@ -341,6 +428,7 @@ def register_from_features(
     bidirectional: bool = False,
     one_to_one: bool = False,
     temperature: float = 0.0,
+    consensus: float = 0.0,
 ) -> RegistrationResult:
     """Match by features, fit groups, pick the best (the learned-feature-free half of
     :class:`RegistrationNet`, usable with any features, oracle ones included).
@@ -356,6 +444,7 @@ def register_from_features(
         one_to_one: Prefer distinct pairs (see :func:`match_features`).
         temperature: > 0: soft matched positions (:func:`soft_matched_points`);
             0: hard nearest neighbours (the paper).
+        consensus: > 0: RANSAC-style group selection (see :func:`fit_groups`).
     """
     m, n = mesh_points.shape[1], observed_points.shape[1]
     limit = min(2 * m, 2 * n + 1) if bidirectional else m
@@ -369,7 +458,7 @@ def register_from_features(
     else:
         src = gather_points(mesh_points, matches.mesh_indices)
         dst = gather_points(observed_points, matches.observed_indices)
-    fit = fit_groups(src, dst, matches.weights, groups, group_size, generator)
+    fit = fit_groups(src, dst, matches.weights, groups, group_size, generator, consensus=consensus)
     return RegistrationResult(
         fit.similarity,
         src,
@@ -411,6 +500,9 @@ class RegistrationConfig:
             (:func:`soft_matched_points`); 0 is the paper's hard matches.
         train_groups, train_group_size: ``G`` and ``K_g`` in training mode.
         test_groups, test_group_size: ``G`` and ``K_g`` in eval mode.
+        test_consensus: Eval mode: > 0 selects the group by RANSAC-style consensus on
+            all pairs with this inlier threshold (object units) and refits on the
+            inliers (:func:`fit_groups`); 0 is the paper's selection.
         seed: Seed of the group sampling when no generator is passed.
     """
 
@@ -428,6 +520,7 @@ class RegistrationConfig:
     train_group_size: int = 40
     test_groups: int = 100
     test_group_size: int = 4
+    test_consensus: float = 0.0
     seed: int = 0
 
 
@@ -523,4 +616,5 @@ class RegistrationNet(nn.Module):
             c.bidirectional,
             c.one_to_one,
             c.temperature,
+            0.0 if self.training else c.test_consensus,
         )

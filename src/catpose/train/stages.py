@@ -386,8 +386,11 @@ class RegisterStage:
         b = points.shape[0]
         deformed, mesh_points = self._deform_and_sample(batch, step)
         view_points, view_places, ok = self.template_views(batch, step, deformed)
-        warmup = step < cfg.warmup_steps
-        if warmup:  # template views only: no rendering
+        weights = self.config.register.loss
+        # template views only (no rendering): during the warm-up, or when the recipe
+        # gives the paper's terms no weight
+        warmup = step < cfg.warmup_steps or weights.geometric == weights.correspondence == 0
+        if warmup:
             result = self.net(mesh_points, view_points, generator=self._groups(batch, step, 1))
             fm, fo = result.mesh_features, result.observed_features
         else:  # one forward for both (DDP allows one per backward)

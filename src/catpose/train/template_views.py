@@ -42,7 +42,8 @@ class TemplateViewConfig:
 
     Attributes:
         weight: Weight of the contrastive loss in ``L_pose`` (0: the paper's loss only).
-        warmup_steps: First steps trained on template views only (no rendering loss).
+        warmup_steps: First steps trained on template views only (no rendering loss);
+            a recipe whose ``register.loss`` weights are both 0 trains on them only.
         elevation_deg: ``[min, max]`` camera elevation above the object's ground plane.
         roll_deg: Standard deviation of the camera roll.
         scale_range: ``[min, max]`` of the template's scale over the observation's
