@@ -30,6 +30,7 @@ from catpose.io.nocs import (
     read_nocs_mask,
     read_nocs_meta,
 )
+from catpose.io.paths import resolve_inside
 from catpose.shapes import category_info, template
 
 __all__ = ["GroundTruth", "GroundTruthAccessError", "ObjectCropDataset"]
@@ -189,7 +190,12 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             gt = read_gt(path)
             name = path.name[: -len("_gt.json")]
             mask, valid = self._valid_pixels(self.root, name)
-            intrinsics = Intrinsics(**gt["intrinsics"])
+            try:
+                intrinsics = Intrinsics(**gt["intrinsics"])
+                for inst in gt["instances"]:
+                    category_info(inst["category"])
+            except InputError as exc:  # bad intrinsics values or an unknown category
+                raise CorruptFileError(path, str(exc)) from None
             for inst in gt["instances"]:
                 if int(((mask == inst["instance_id"]) & valid).sum()) < self.min_pixels:
                     self.skipped += 1  # (almost) hidden in this view
@@ -359,7 +365,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
 
         if self.layout == "bop":
             return self.truth_mesh_by_key(Path(truth.mesh).stem, Path(truth.mesh).parent)
-        path = Path(truth.mesh)
+        if self.layout == "catpose":  # a path read from a gt.json: must stay in the dataset
+            return load_mesh(resolve_inside(self.root, truth.mesh, self.root / "*_gt.json"))
+        path = Path(truth.mesh)  # NOCS: models_root / <plain model id>.obj (checked in meta)
         return load_mesh(path if path.is_absolute() else self.root / path)
 
     # ------------------------------------------------------------------ items

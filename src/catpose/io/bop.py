@@ -44,23 +44,34 @@ def read_bop_scene(
 ) -> list[BopFrame]:
     """All frames of a BOP scene folder, sorted by image id."""
     scene_dir = Path(scene_dir)
-    cameras = read_json(scene_dir / "scene_camera.json")
-    truths = read_json(scene_dir / "scene_gt.json")
+    camera_path, truth_path = scene_dir / "scene_camera.json", scene_dir / "scene_gt.json"
+    cameras, truths = read_json(camera_path), read_json(truth_path)
+    for path, data in ((camera_path, cameras), (truth_path, truths)):
+        if not isinstance(data, dict) or not all(
+            isinstance(key, str) and key.isdigit() for key in data
+        ):
+            raise CorruptFileError(path, "expected an object keyed by image ids (digits)")
     frames = []
     for key in sorted(cameras, key=int):
         cam = cameras[key]
         try:
             k = np.asarray(cam["cam_K"], dtype=np.float64).reshape(3, 3)
             scale = float(cam.get("depth_scale", 1.0))
+            intrinsics = Intrinsics.from_matrix(k, width, height)
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise CorruptFileError(camera_path, f"frame {key}: {exc!r}") from None
+        if not (np.isfinite(scale) and scale > 0):
+            raise CorruptFileError(camera_path, f"frame {key}: depth_scale must be positive")
+        try:
             objects = []
             for index, entry in enumerate(truths.get(key, [])):
                 pose = np.eye(4)
                 pose[:3, :3] = np.asarray(entry["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
                 pose[:3, 3] = np.asarray(entry["cam_t_m2c"], dtype=np.float64).reshape(3) / 1000.0
                 objects.append(BopObject(int(entry["obj_id"]), pose, index))
-        except (KeyError, ValueError, TypeError) as exc:
-            raise CorruptFileError(scene_dir / "scene_gt.json", f"frame {key}: {exc}") from exc
-        frames.append(BopFrame(int(key), Intrinsics.from_matrix(k, width, height), scale, objects))
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise CorruptFileError(truth_path, f"frame {key}: {exc!r}") from None
+        frames.append(BopFrame(int(key), intrinsics, scale, objects))
     return frames
 
 

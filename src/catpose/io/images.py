@@ -29,7 +29,7 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
 
 def read_png(path: str | os.PathLike) -> np.ndarray:
     """The pixel array of an image file, with catpose errors naming the path."""
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     path = Path(path)
     if not path.is_file():
@@ -37,7 +37,7 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     try:
         with Image.open(path) as img:
             return np.asarray(img)
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
+    except Exception as exc:  # noqa: BLE001 - Pillow raises many kinds for damaged files
         raise CorruptFileError(path, f"cannot read as PNG ({exc})") from exc
 
 

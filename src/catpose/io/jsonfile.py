@@ -18,6 +18,10 @@ def read_json(path: str | os.PathLike) -> Any:
     if not path.is_file():
         raise MissingFileError(path)
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(path, f"cannot read as UTF-8 text ({exc})") from exc
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
         raise CorruptFileError(path, f"not valid JSON ({exc})") from exc

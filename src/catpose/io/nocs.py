@@ -21,6 +21,7 @@ from catpose.io.atomic import atomic_write_text
 from catpose.io.exr import read_depth_exr, write_depth_exr
 from catpose.io.images import read_png, write_depth_png, write_png
 from catpose.io.jsonfile import read_json
+from catpose.io.paths import check_plain_name, resolve_inside
 
 __all__ = [
     "write_frame",
@@ -79,9 +80,64 @@ def frame_complete(folder: Path, name: str) -> bool:
     return (folder / f"{name}_gt.json").is_file()
 
 
+_GT_INSTANCE_KEYS = {
+    "instance_id": int,
+    "class_id": int,
+    "category": str,
+    "sRT": list,
+    "size": list,
+    "handle_visible": bool,
+    "mesh": str,
+}
+
+
 def read_gt(path: str | os.PathLike) -> dict[str, Any]:
-    """Read an ``NNNN_gt.json``."""
-    return read_json(path)
+    """Read and check an ``NNNN_gt.json``.
+
+    Besides the JSON syntax, the fields every reader relies on are checked: the
+    ``intrinsics`` mapping, and per instance its ids, category, a 4x4 ``sRT``, a
+    3-vector ``size`` and a ``mesh`` path that stays inside the frame's folder.
+
+    Raises:
+        MissingFileError: no such file.
+        CorruptFileError: not JSON, a field is missing or of the wrong type, or the mesh
+            path is absolute or leaves the dataset folder.
+    """
+    path = Path(path)
+    gt = read_json(path)
+    if not isinstance(gt, dict):
+        raise CorruptFileError(path, "a ground-truth file must hold a JSON object")
+    intrinsics = gt.get("intrinsics")
+    if not isinstance(intrinsics, dict) or set(intrinsics) != {
+        "fx", "fy", "cx", "cy", "width", "height"
+    }:  # fmt: skip
+        raise CorruptFileError(path, "'intrinsics' must map exactly fx, fy, cx, cy, width, height")
+    instances = gt.get("instances")
+    if not isinstance(instances, list):
+        raise CorruptFileError(path, "'instances' must be a list")
+    for number, inst in enumerate(instances):
+        if not isinstance(inst, dict):
+            raise CorruptFileError(path, f"instance {number} must be a JSON object")
+        for key, kind in _GT_INSTANCE_KEYS.items():
+            value = inst.get(key)
+            wrong = (
+                not isinstance(value, kind)
+                or (kind is int and isinstance(value, bool))
+                or (kind is list and not _numeric_shape(value, (4, 4) if key == "sRT" else (3,)))
+            )
+            if wrong:
+                raise CorruptFileError(path, f"instance {number}: bad or missing {key!r}")
+        resolve_inside(path.parent, inst["mesh"], path)
+    return gt
+
+
+def _numeric_shape(value: list, shape: tuple[int, ...]) -> bool:
+    """Whether ``value`` is a nested list of finite numbers of exactly ``shape``."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return array.shape == shape and bool(np.isfinite(array).all())
 
 
 def read_frame_depth(folder: Path, name: str) -> np.ndarray:
@@ -130,8 +186,12 @@ def read_nocs_meta(path: str | os.PathLike) -> list[tuple[int, int, str]]:
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CorruptFileError(path, f"cannot read as text ({exc})") from None
     rows = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    for number, line in enumerate(text.splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
@@ -143,6 +203,7 @@ def read_nocs_meta(path: str | os.PathLike) -> list[tuple[int, int, str]]:
             rows.append((int(fields[0]), int(fields[1]), fields[-1]))
         except ValueError:
             raise CorruptFileError(path, f"line {number}: ids must be integers") from None
+        check_plain_name(fields[-1], path)  # a model id names a file: no folders
     return rows
 
 
@@ -188,7 +249,6 @@ def load_nocs_pickle(path: str | os.PathLike) -> dict[str, Any]:
     """A NOCS ground-truth pickle (``gt_RTs``, ``gt_scales``, ...), loaded with an
     unpickler restricted to numpy arrays and builtins: a pickle that tries to call
     anything else raises :class:`CorruptFileError` instead of running code."""
-    import pickle
 
     path = Path(path)
     if not path.is_file():
@@ -196,15 +256,7 @@ def load_nocs_pickle(path: str | os.PathLike) -> dict[str, Any]:
     try:
         with open(path, "rb") as handle:
             data = _NumpyOnlyUnpickler.load(handle)
-    except (
-        pickle.UnpicklingError,
-        EOFError,
-        ValueError,
-        TypeError,
-        AttributeError,
-        ImportError,
-        IndexError,
-    ) as exc:
+    except Exception as exc:  # noqa: BLE001 - damaged pickles raise many kinds
         raise CorruptFileError(path, f"not a safe NOCS pickle ({exc})") from exc
     if not isinstance(data, dict):
         raise CorruptFileError(path, "a NOCS ground-truth pickle must hold a dict")

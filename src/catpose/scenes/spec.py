@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from catpose.errors import ConfigError, CorruptFileError, MissingFileError
+from catpose.errors import ConfigError, CorruptFileError, InputError, MissingFileError
 from catpose.shapes import CATEGORIES
 
 __all__ = ["SceneSpec", "load_spec"]
@@ -55,11 +55,29 @@ class SceneSpec:
                 raise ConfigError(f"spec {name} must be [min, max], got {value!r}")
         if int(self.objects[0]) < 1 or int(self.objects[1]) > 6:
             raise ConfigError(f"spec objects must lie in [1, 6], got {self.objects}")
+        for name in ("views", "samples_per_axis"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"spec {name} must be an integer, got {value!r}")
+        if any(isinstance(v, bool) or not isinstance(v, int) for v in self.objects):
+            raise ConfigError(f"spec objects must be two integers, got {self.objects!r}")
         if self.views < 1 or self.samples_per_axis < 1:
             raise ConfigError("spec views and samples_per_axis must be at least 1")
         if not 0 < self.distance[0]:
             raise ConfigError("spec distance must be positive")
-        if self.sensor not in SENSORS:
+        for name in ("table_radius", "baseline"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                raise ConfigError(f"spec {name} must be a non-negative number, got {value!r}")
+        if not isinstance(self.intrinsics, str):
+            raise ConfigError(f"spec intrinsics must be a string, got {self.intrinsics!r}")
+        from catpose.geometry import Intrinsics
+
+        try:
+            Intrinsics.parse(self.intrinsics)
+        except InputError as exc:
+            raise ConfigError(f"spec {exc}") from None
+        if not isinstance(self.sensor, str) or self.sensor not in SENSORS:
             raise ConfigError(
                 f"spec sensor must be one of {', '.join(SENSORS)}, got {self.sensor!r}"
             )
@@ -77,7 +95,7 @@ def load_spec(path: str | Path) -> SceneSpec:
         raise MissingFileError(path)
     try:
         data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
         raise CorruptFileError(path, f"not valid YAML ({exc})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a scene spec must be a mapping")

@@ -340,7 +340,7 @@ def load_config(path: str | os.PathLike | None, overrides: list[str] = ()) -> Tr
             raise MissingFileError(path)
         try:
             data = yaml.safe_load(path.read_text()) or {}
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
             raise CorruptFileError(path, f"not valid YAML ({exc})") from None
         if not isinstance(data, dict):
             raise CorruptFileError(path, "a training recipe must be a YAML mapping")
