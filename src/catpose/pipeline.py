@@ -21,9 +21,11 @@ from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.shapes import category_info, template
 
-__all__ = ["REFINEMENTS", "PoseResult", "PoseEstimator", "box_pose"]
+__all__ = ["REFINEMENTS", "MIN_OBSERVED_POINTS", "PoseResult", "PoseEstimator", "box_pose"]
 
 REFINEMENTS = ("none", "icp", "rc")
+MIN_OBSERVED_POINTS = 8
+"""Fewest observed points (pixels with depth in the mask) an instance needs."""
 """Refinements after registration: none, ICP on the rendered visible points (Ours+ICP),
 render-and-compare with the estimator's renderer (:mod:`catpose.eval.refine`)."""
 
@@ -193,9 +195,10 @@ class PoseEstimator:
         """
         info = category_info(category)
         n = self.config.data.num_points
-        if observed.shape[0] < 8:
+        if observed.shape[0] < MIN_OBSERVED_POINTS:
             raise DegenerateInputError(
-                f"only {observed.shape[0]} valid points on the object; at least 8 are needed"
+                f"only {observed.shape[0]} valid points on the object; at least "
+                f"{MIN_OBSERVED_POINTS} are needed"
             )
         generator = torch.Generator().manual_seed(seed)
         choice = (

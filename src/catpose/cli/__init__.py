@@ -37,6 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(message: str) -> str:
+    """``message`` on one line (parsers such as YAML's report over several)."""
+    return " ".join(message.split())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``catpose`` console script; returns the exit code."""
     parser = build_parser()
@@ -44,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.run(args) or 0)
     except CatposeError as exc:
-        print(f"catpose {args.verb}: error: {exc}", file=sys.stderr)
+        print(f"catpose {args.verb}: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"catpose {args.verb}: interrupted", file=sys.stderr)

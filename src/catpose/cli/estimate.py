@@ -52,25 +52,30 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from catpose import backend
-    from catpose.errors import InputError
+    from catpose.errors import DegenerateInputError, InputError
     from catpose.geometry import Intrinsics
-    from catpose.io.atomic import atomic_write_text
-    from catpose.io.exr import read_depth_exr
-    from catpose.io.nocs import read_nocs_depth, read_nocs_mask
-    from catpose.pipeline import PoseEstimator
+    from catpose.io.atomic import atomic_write_text, ensure_directory
+    from catpose.io.depth import read_depth_image
+    from catpose.io.images import read_png
+    from catpose.io.nocs import read_nocs_mask
+    from catpose.pipeline import MIN_OBSERVED_POINTS, PoseEstimator
     from catpose.shapes import category_info
 
+    # Every input is checked before the model is loaded: a bad file fails in a second.
     info = category_info(args.category)
-    depth = (
-        read_depth_exr(args.depth)
-        if args.depth.suffix.lower() == ".exr"
-        else read_nocs_depth(args.depth)
-    )
+    depth = read_depth_image(args.depth)
+    raw_mask = read_png(args.mask)
+    if raw_mask.dtype not in (np.uint8, np.bool_) or raw_mask.ndim not in (2, 3):
+        raise InputError(
+            f"{args.mask}: a mask must be an 8-bit image of instance ids, got {raw_mask.dtype} "
+            f"with shape {raw_mask.shape}"
+        )
     mask = read_nocs_mask(args.mask)
     text = args.intrinsics.strip()
     if len(text.split(",")) == 4:  # the image gives the size
         text = f"{text},{depth.shape[1]},{depth.shape[0]}"
     intrinsics = Intrinsics.parse(text)
+    intrinsics.check_image(torch.from_numpy(depth), f"depth {args.depth}")
     if mask.shape != depth.shape:
         raise InputError(
             f"mask {args.mask} is {mask.shape[1]}x{mask.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}"
@@ -78,6 +83,14 @@ def run(args: argparse.Namespace) -> int:
     ids = [int(i) for i in np.unique(mask) if i not in (0, 255)]  # both mean background
     if not ids:
         raise InputError(f"{args.mask}: no instance in the mask (only 0/255 background)")
+    for instance in ids:
+        count = int(((mask == instance) & (depth > 0)).sum())
+        if count < MIN_OBSERVED_POINTS:
+            raise DegenerateInputError(
+                f"{args.mask}: instance {instance} has {count} pixels with depth; at least "
+                f"{MIN_OBSERVED_POINTS} are needed to register the template"
+            )
+    ensure_directory(args.out.parent)
     backend.init()
     estimator = PoseEstimator.from_checkpoint(args.model, refine=args.refine)
     results, boxes = [], []

@@ -32,7 +32,8 @@ def load_mesh(path: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Tr
 
     Raises:
         MissingFileError: the file does not exist.
-        CorruptFileError: it cannot be parsed, has no faces, or has non-finite vertices.
+        CorruptFileError: it cannot be parsed, has no faces, has non-finite vertices, or
+            all its faces have zero area.
     """
     import trimesh
 
@@ -52,6 +53,12 @@ def load_mesh(path: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Tr
     faces = np.asarray(loaded.faces, dtype=np.int64)
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise CorruptFileError(path, "has face indices outside the vertex list")
+    corners = vertices[faces]
+    doubled_areas = np.linalg.norm(
+        np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
+    )
+    if not doubled_areas.sum() > 0:  # single zero-area faces are harmless; all of them is not
+        raise CorruptFileError(path, "every face has zero area (a degenerate mesh)")
     return TriangleMesh(torch.as_tensor(vertices, dtype=dtype), torch.as_tensor(faces))
 
 

@@ -104,5 +104,5 @@ def load_spec(path: str | Path) -> SceneSpec:
         raise ConfigError(f"{path}: unknown scene spec keys: {', '.join(unknown)}")
     try:
         return SceneSpec(**data)
-    except TypeError as exc:
+    except (TypeError, ConfigError) as exc:
         raise ConfigError(f"{path}: {exc}") from None
