@@ -1,5 +1,7 @@
 """File formats: round trips checked with independent readers, and clear errors."""
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -78,3 +80,22 @@ def test_atomic_write_leaves_nothing_behind_on_failure(tmp_path):
             raise RuntimeError("crash while writing")
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_stale_temporaries_of_a_killed_writer_are_removed_and_nothing_else(tmp_path):
+    import tempfile
+
+    from catpose.io.atomic import remove_stale_temporaries
+
+    atomic_write_text(tmp_path / "0000_gt.json", "{}")
+    (tmp_path / ".hidden").write_text("user file")
+    (tmp_path / "notes.tmp.txt").write_text("user file")
+    fd, stale = tempfile.mkstemp(prefix=".0001_depth.", suffix=".tmp.png", dir=tmp_path)
+    os.close(fd)
+    removed = remove_stale_temporaries(tmp_path)
+    assert [p.name for p in removed] == [os.path.basename(stale)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        ".hidden",
+        "0000_gt.json",
+        "notes.tmp.txt",
+    ]

@@ -10,7 +10,13 @@ from pathlib import Path
 
 from catpose.errors import OutputError
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "ensure_directory"]
+__all__ = [
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "ensure_directory",
+    "remove_stale_temporaries",
+]
 
 
 def ensure_directory(path: str | os.PathLike) -> Path:
@@ -76,3 +82,20 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files of :func:`atomic_path` left in ``folder`` by a killed run.
+
+    Only names of the form ``.<stem>.<random>.tmp<suffix>`` are touched. Call it before
+    a resumed run writes, never while another process writes into the same folder.
+
+    Returns:
+        The files removed.
+    """
+    removed = []
+    for path in Path(folder).glob(".*.tmp*"):
+        if path.is_file() and ".tmp" in path.name and path.name.count(".") >= 3:
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed

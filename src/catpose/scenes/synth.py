@@ -8,7 +8,7 @@ import numpy as np
 from tqdm import tqdm
 
 from catpose.geometry import save_mesh
-from catpose.io.atomic import ensure_directory
+from catpose.io.atomic import ensure_directory, remove_stale_temporaries
 from catpose.io.nocs import frame_complete, write_frame
 from catpose.scenes.render import render_view
 from catpose.scenes.sampling import sample_scene
@@ -34,6 +34,8 @@ def synthesize(
     """
     out = ensure_directory(out)
     ensure_directory(out / "meshes")
+    for folder in (out, out / "meshes"):  # half-written files of an interrupted run
+        remove_stale_temporaries(folder)
     bar = tqdm(total=num_scenes * spec.views, desc="synth", unit="frame", disable=not progress)
     written = 0
     if workers <= 1:
