@@ -13,7 +13,16 @@ from catpose.errors import CatposeError
 
 __all__ = ["main", "build_parser"]
 
-_VERBS = ("demo", "compare_gradients", "synth", "coarse_pc", "train", "eval", "estimate")
+_VERBS = (
+    "demo",
+    "compare_gradients",
+    "synth",
+    "coarse_pc",
+    "train",
+    "eval",
+    "estimate",
+    "doctor",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
