@@ -99,3 +99,31 @@ def test_stale_temporaries_of_a_killed_writer_are_removed_and_nothing_else(tmp_p
         "0000_gt.json",
         "notes.tmp.txt",
     ]
+
+
+def test_degenerate_meshes(tmp_path):
+    from catpose.geometry import sample_surface
+
+    # a sliver (zero-area face 1) and a non-manifold edge 0-1 shared by three faces
+    obj = tmp_path / "odd.obj"
+    obj.write_text(
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\nv 0 0 1\nv 0 -1 0\n"
+        "f 1 2 3\nf 1 2 4\nf 1 2 5\nf 1 2 6\n"
+    )
+    mesh = load_mesh(obj)  # accepted: only wholly degenerate meshes are refused
+    samples = sample_surface(mesh.vertices, mesh.faces, 2000, torch.Generator().manual_seed(0))
+    assert torch.isfinite(samples).all()
+    on_sliver = (samples[:, 1].abs() < 1e-7) & (samples[:, 2].abs() < 1e-7) & (samples[:, 0] > 1)
+    assert not bool(on_sliver.any())  # the zero-area face is never sampled
+    flat = tmp_path / "flat.obj"
+    flat.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    with pytest.raises(CorruptFileError, match="flat.obj: every face has zero area"):
+        load_mesh(flat)
+    nan = tmp_path / "nan.ply"
+    nan.write_text(  # TriangleMesh itself refuses NaN, so the file is written by hand
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+        "end_header\n0 0 0\n1 0 0\n0 nan 0\n3 0 1 2\n"
+    )
+    with pytest.raises(CorruptFileError, match="nan.ply: has NaN"):
+        load_mesh(nan)
