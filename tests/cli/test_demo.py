@@ -51,7 +51,7 @@ def test_demo_runs_end_to_end_and_reuses_finished_steps(tmp_path, capsys):
     before = ckpt.read_bytes(), (out / "data" / "train" / "coarse" / "summary.json").stat().st_mtime
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert printed.count("done already") == 5
+    assert printed.count("done already") == 6 and "| icp |" in printed
     after = ckpt.read_bytes(), (out / "data" / "train" / "coarse" / "summary.json").stat().st_mtime
     assert before == after
     assert load_checkpoint(ckpt, "register")["progress"]["epoch"] == 2

@@ -96,6 +96,21 @@ def _trained(stage_folder: Path, config: Path, overrides: list[str]) -> bool:
     return progress["epoch"] >= epochs and progress["step_in_epoch"] == 0
 
 
+_METHODS = "ours,ours+icp,icp"
+
+
+def _evaluated(out: Path) -> bool:
+    """``metrics.json`` holds the demo's methods and is newer than the trained model."""
+    metrics, model = out / "metrics.json", out / "register" / "best.ckpt"
+    if not (metrics.is_file() and model.is_file()):
+        return False
+    try:
+        methods = set(json.loads(metrics.read_text())["methods"])
+    except (ValueError, KeyError, TypeError):
+        return False
+    return methods == set(_METHODS.split(",")) and metrics.stat().st_mtime > model.stat().st_mtime
+
+
 def _frames(folder: Path) -> int:
     return len(list(folder.glob("*_gt.json"))) if folder.is_dir() else 0
 
@@ -143,10 +158,18 @@ def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
         DemoStep(
             "evaluate Ours, Ours+ICP and ICP on the test scenes",
             ["eval", "--data", str(test), "--model", str(out), "--out", str(out),
-             "--methods", "ours,ours+icp,icp", *q],
-            False, 80.0,
+             "--methods", _METHODS, *q],
+            _evaluated(out), 80.0,
         ),
     ]  # fmt: skip
+
+
+def _previous_timings(record: Path) -> dict[str, float]:
+    try:
+        steps = json.loads(record.read_text())["steps"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    return {str(k): float(v) for k, v in steps.items()} if isinstance(steps, dict) else {}
 
 
 def _clock(seconds: float) -> str:
@@ -167,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     speed = 1.0  # measured / nominal so far, for the ETA
     spent_nominal = spent = 0.0
-    timings = {}
+    record = args.out / "demo.json"
+    timings = _previous_timings(record)  # steps reused keep the time they took
     for number, step in enumerate(steps, 1):
         remaining = sum(s.nominal_s for s in steps[number - 1 :] if not s.done) * speed
         header = f"[{number}/{len(steps)}] {step.name}"
@@ -189,13 +213,17 @@ def run(args: argparse.Namespace) -> int:
             return code
         spent, spent_nominal = spent + took, spent_nominal + step.nominal_s
         speed = spent / spent_nominal
-    total = time.perf_counter() - started
+    total = sum(timings.get(step.name, 0.0) for step in steps)
+    if steps[-1].done:  # the table of the reused evaluation
+        from catpose.eval.report import summary_table
+
+        print(summary_table(json.loads((args.out / "metrics.json").read_text())))
     atomic_write_text(
-        args.out / "demo.json",
-        json.dumps({"seconds": round(total, 1), "steps": timings}, indent=1) + "\n",
+        record, json.dumps({"seconds": round(total, 1), "steps": timings}, indent=1) + "\n"
     )
     print(
-        f"demo finished in {_clock(total)}; report {args.out / 'report.md'}; try "
+        f"demo finished: this run {_clock(time.perf_counter() - started)}, all steps "
+        f"{_clock(total)}; report {args.out / 'report.md'}; try "
         f"`catpose estimate --model {args.out} ...` on your own depth images"
     )
     return 0
