@@ -168,6 +168,48 @@ def test_registration_lowers_the_geometric_loss(crops, smoke_run):
     assert sum(history[-5:]) / 5 < 0.75 * history[0], history
 
 
+def test_template_views_train_features_that_generalise_to_new_views(crops, smoke_run):
+    """Trained on rendered template views only (no rendering loss), the contrastive loss
+    falls on views never trained on (other random poses, the held-out step seeds)."""
+    config = load_config(
+        SMOKE,
+        ["register.template_views.weight=1.0", "register.loss.geometric=0.0",
+         "register.loss.correspondence=0.0"],
+    )  # fmt: skip
+    torch.manual_seed(0)
+    train, _ = training_datasets(config, crops)
+    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
+    batches = epoch_batches(train.categories, 2, 0, 0)[:3]
+    collated = [collate_crops([train[i] for i in b]) for b in batches]
+
+    def held_out():
+        with torch.no_grad():
+            parts = [stage.loss(b, 10**6 + i)[1] for i, b in enumerate(collated)]
+        assert all("geo" not in p for p in parts)  # nothing rendered
+        return sum(p["views"] for p in parts) / len(parts)
+
+    before = held_out()
+    optimizer = torch.optim.Adam(stage.net.parameters(), lr=1e-3)
+    for step in range(45):
+        loss, _ = stage.loss(collated[step % 3], step)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    after = held_out()
+    assert after < 0.9 * before, (before, after)
+    # with the paper's terms weighted, one forward serves both: every part is present
+    mixed = RegisterStage(
+        load_config(SMOKE, ["register.template_views.weight=1.0"]),
+        load_checkpoint(smoke_run / "deform" / "last.ckpt"),
+    )
+    loss, parts = mixed.loss(collated[0], 0)
+    loss.backward()
+    assert {"geo", "wcorr", "views"} <= set(parts) and torch.isfinite(loss)
+    assert parts["loss"] == pytest.approx(
+        10 * parts["geo"] + 0.1 * parts["wcorr"] + parts["views"], rel=1e-5
+    )
+
+
 def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(crops, tmp_path):
     args = ["train", "deform", "--config", SMOKE, "--data", crops, "--quiet",
             "--set", "deform.optim.max_steps_per_epoch=8"]  # fmt: skip
