@@ -29,7 +29,7 @@ def _shipped(relative: str) -> Path:
 def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser = verbs.add_parser(
         "demo",
-        help="generate data, train both stages, evaluate against ICP (about 15 min on 2 cores)",
+        help="generate data, train both stages, evaluate against ICP (about 12 min on 2 cores)",
         description=(
             "End to end on synthetic scenes: render training and disjoint test scenes with "
             "Mitsuba, build the coarse point clouds, train the deformation and registration "
