@@ -4,7 +4,9 @@
   (``L_df = 3 L_cd + 0.1 L_lap + 0.01 L_nc``).
 - :class:`RegisterStage`: RegistrationNet with DeformNet frozen; the posed deformed mesh
   is rendered in the object's crop and lifted back to points
-  (``L_pose = 10 L_geo + 0.1 L_wcorr``).
+  (``L_pose = 10 L_geo + 0.1 L_wcorr``), plus, when ``register.template_views.weight``
+  is positive, the contrastive loss on rendered views of the deformed template
+  (:mod:`catpose.train.template_views`; ``cpu.yaml`` trains on those alone).
 
 Neither reads a pose label: batches come from :func:`catpose.train.batches.collate_crops`,
 which carries no ground truth. Validation, on held-out crops built with
@@ -250,7 +252,8 @@ def load_deform_net(state: dict, device: torch.device = CPU) -> tuple[DeformNet,
 
 
 class RegisterStage:
-    """Stage 2: RegistrationNet supervised by rendering, DeformNet frozen.
+    """Stage 2: RegistrationNet supervised by rendering and/or template views, DeformNet
+    frozen.
 
     Args:
         config: The recipe.
