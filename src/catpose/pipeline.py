@@ -24,10 +24,11 @@ from catpose.shapes import category_info, template
 __all__ = ["REFINEMENTS", "MIN_OBSERVED_POINTS", "PoseResult", "PoseEstimator", "box_pose"]
 
 REFINEMENTS = ("none", "icp", "rc")
-MIN_OBSERVED_POINTS = 8
-"""Fewest observed points (pixels with depth in the mask) an instance needs."""
 """Refinements after registration: none, ICP on the rendered visible points (Ours+ICP),
 render-and-compare with the estimator's renderer (:mod:`catpose.eval.refine`)."""
+
+MIN_OBSERVED_POINTS = 8
+"""Fewest observed points (pixels with depth in the mask) an instance needs."""
 
 
 def box_pose(similarity: Similarity, mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:

@@ -63,3 +63,15 @@ def test_overrides_apply_and_the_resolved_config_round_trips(tmp_path):
     assert load_config(saved) == config
     with pytest.raises(ConfigError, match="key=value"):
         load_config(None, ["deform.optim.epochs"])
+
+
+@pytest.mark.parametrize("text", ["? \n", "1: 2\n", "null: x\n"])
+def test_keys_that_are_not_strings_are_config_errors_in_recipes_and_specs(tmp_path, text):
+    from catpose.scenes.spec import load_spec
+
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="unknown scene spec keys"):
+        load_spec(path)

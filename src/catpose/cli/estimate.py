@@ -56,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
     from catpose.geometry import Intrinsics
     from catpose.io.atomic import atomic_write_text, ensure_directory
     from catpose.io.depth import read_depth_image
-    from catpose.io.images import read_png
     from catpose.io.nocs import read_nocs_mask
     from catpose.pipeline import MIN_OBSERVED_POINTS, PoseEstimator
     from catpose.shapes import category_info
@@ -64,12 +63,6 @@ def run(args: argparse.Namespace) -> int:
     # Every input is checked before the model is loaded: a bad file fails in a second.
     info = category_info(args.category)
     depth = read_depth_image(args.depth)
-    raw_mask = read_png(args.mask)
-    if raw_mask.dtype not in (np.uint8, np.bool_) or raw_mask.ndim not in (2, 3):
-        raise InputError(
-            f"{args.mask}: a mask must be an 8-bit image of instance ids, got {raw_mask.dtype} "
-            f"with shape {raw_mask.shape}"
-        )
     mask = read_nocs_mask(args.mask)
     text = args.intrinsics.strip()
     if len(text.split(",")) == 4:  # the image gives the size

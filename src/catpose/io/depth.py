@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from catpose.errors import CorruptFileError, DegenerateInputError, InputError
+from catpose.errors import DegenerateInputError, InputError
 
 __all__ = ["MAX_DEPTH_M", "MIN_DEPTH_M", "read_depth_image", "check_depth_values"]
 
@@ -68,19 +68,9 @@ def read_depth_image(path: str | os.PathLike) -> np.ndarray:
         InputError, DegenerateInputError: see :func:`check_depth_values`.
     """
     from catpose.io.exr import read_depth_exr
-    from catpose.io.images import read_png
     from catpose.io.nocs import read_nocs_depth
 
     path = Path(path)
     if path.suffix.lower() == ".exr":
         return check_depth_values(read_depth_exr(path), path)
-    raw = read_png(path)
-    two_d_ok = raw.ndim == 2 and raw.dtype in (np.uint16, np.int32)
-    rgb_ok = raw.ndim == 3 and raw.shape[2] >= 3 and raw.dtype == np.uint8
-    if not (two_d_ok or rgb_ok):
-        raise CorruptFileError(
-            path,
-            f"not a depth PNG: need 16-bit single-channel millimetres, got {raw.dtype} "
-            f"with shape {raw.shape}",
-        )
-    return check_depth_values(read_nocs_depth(path), path)
+    return check_depth_values(read_nocs_depth(path), path)  # refuses 8-bit grey / float PNGs

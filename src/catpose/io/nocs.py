@@ -161,14 +161,18 @@ def read_nocs_depth(path: str | os.PathLike) -> np.ndarray:
     ``[:, :, 1] * 256 + [:, :, 2]``), with 32001 meaning "no depth".
     """
     array = read_png(path)
-    if array.ndim == 3 and array.shape[2] >= 3:
+    if array.ndim == 3 and array.shape[2] >= 3 and array.dtype == np.uint8:
         rgb = array[..., :3].astype(np.uint32)
         mm = rgb[..., 1] * 256 + rgb[..., 0]
         mm[mm == NOCS_CAMERA_INVALID] = 0
-    elif array.ndim == 2:
+    elif array.ndim == 2 and array.dtype in (np.uint16, np.int32):
         mm = array.astype(np.uint32)
-    else:
-        raise CorruptFileError(path, f"unexpected depth image shape {array.shape}")
+    else:  # an 8-bit grey or float PNG would silently give wrong depths
+        raise CorruptFileError(
+            path,
+            f"not a depth PNG: need 16-bit single-channel millimetres, got {array.dtype} "
+            f"with shape {array.shape}",
+        )
     return (mm.astype(np.float64) / 1000.0).astype(np.float32)
 
 
@@ -176,6 +180,13 @@ def read_nocs_mask(path: str | os.PathLike) -> np.ndarray:
     """A NOCS mask (uint8, 255 = background, instances 1-based); 3-channel masks use the
     channel the NOCS code reads (the third of its BGR array: red)."""
     array = read_png(path)
+    if array.dtype not in (np.uint8, np.bool_) or array.ndim not in (2, 3):
+        # a 16-bit mask cast to uint8 would silently merge instance ids
+        raise CorruptFileError(
+            path,
+            f"a mask must be an 8-bit image of instance ids, got {array.dtype} "
+            f"with shape {array.shape}",
+        )
     if array.ndim == 3:
         array = array[..., 0]
     return array.astype(np.uint8)

@@ -315,8 +315,7 @@ def fit_groups(
     # Degenerate groups (collinear or coincident points) have repeated singular values:
     # their SVD gradient is inf * 0 = NaN even when unused. They are solved on a stand-in
     # tetrahedron instead (finite, never selected) so the batch's backward stays finite.
-    stand_in = _TETRAHEDRON.to(src)[: group_size % 4 or 4]
-    stand_in = torch.cat([_TETRAHEDRON.to(src)] * (group_size // 4) + [stand_in])[:group_size]
+    stand_in = _stand_in(group_size, src)
     keep = usable[..., None, None]
     src_safe = torch.where(keep, src, stand_in)
     dst_safe = torch.where(keep, dst, stand_in)
@@ -346,7 +345,7 @@ def fit_groups(
     )
     valid = torch.isfinite(losses.gather(1, best[:, None])[:, 0])
     if consensus > 0:
-        chosen, valid = _refit_on_inliers(
+        chosen = _refit_on_inliers(
             chosen, valid, mesh_points, observed_points, weights, consensus, estimate_scale
         )
     return GroupFit(chosen, losses, best, members, valid)
@@ -370,9 +369,9 @@ def _refit_on_inliers(
     weights: torch.Tensor,
     threshold: float,
     estimate_scale: bool,
-) -> tuple[Similarity, torch.Tensor]:
+) -> Similarity:
     """Weighted Procrustes of the chosen hypotheses' inliers (kept where too few, or
-    degenerate)."""
+    degenerate, or ``valid`` is False)."""
     with torch.no_grad():
         batch = Similarity(chosen.scale[:, None], chosen.rotation[:, None],
                            chosen.translation[:, None])  # fmt: skip
@@ -382,21 +381,19 @@ def _refit_on_inliers(
         enough = valid & ((w > 0).sum(-1) >= 4)
         enough &= _well_posed_weighted(src, w) & _well_posed_weighted(dst, w)
     if not bool(enough.any()):
-        return chosen, valid
+        return chosen
+    k = mesh_points.shape[1]
     w_safe = torch.where(
         enough[:, None], weights.clamp_min(0) * inliers + 1e-12, torch.ones_like(w)
     )
-    src_safe = torch.where(enough[:, None, None], mesh_points, _spread(mesh_points))
-    dst_safe = torch.where(enough[:, None, None], observed_points, _spread(observed_points))
+    src_safe = torch.where(enough[:, None, None], mesh_points, _stand_in(k, mesh_points))
+    dst_safe = torch.where(enough[:, None, None], observed_points, _stand_in(k, observed_points))
     refit = umeyama(src_safe, dst_safe, w_safe, estimate_scale, check_degenerate=False)
     pick = enough[:, None]
-    return (
-        Similarity(
-            torch.where(enough, refit.scale, chosen.scale),
-            torch.where(pick[..., None], refit.rotation, chosen.rotation),
-            torch.where(pick, refit.translation, chosen.translation),
-        ),
-        valid,
+    return Similarity(
+        torch.where(enough, refit.scale, chosen.scale),
+        torch.where(pick[..., None], refit.rotation, chosen.rotation),
+        torch.where(pick, refit.translation, chosen.translation),
     )
 
 
@@ -409,11 +406,10 @@ def _well_posed_weighted(points: torch.Tensor, weights: torch.Tensor) -> torch.T
     return (spread[..., 0] > 1e-9) & (spread[..., 1] > 1e-4 * spread[..., 0])
 
 
-def _spread(points: torch.Tensor) -> torch.Tensor:
-    """A well-posed stand-in cloud of the shape of ``points`` (B, K, 3)."""
-    k = points.shape[1]
-    base = torch.cat([_TETRAHEDRON.to(points)] * (k // 4 + 1))[:k]
-    return base.expand_as(points)
+def _stand_in(count: int, like: torch.Tensor) -> torch.Tensor:
+    """``(count, 3)`` well-posed points (a repeated tetrahedron) in ``like``'s dtype and
+    device: what degenerate rows are solved on, so their SVD backward stays finite."""
+    return torch.cat([_TETRAHEDRON.to(like)] * (count // 4 + 1))[:count]
 
 
 def register_from_features(

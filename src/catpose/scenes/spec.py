@@ -99,7 +99,10 @@ def load_spec(path: str | Path) -> SceneSpec:
         raise CorruptFileError(path, f"not valid YAML ({exc})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a scene spec must be a mapping")
-    unknown = sorted(set(data) - set(SceneSpec.__dataclass_fields__))
+    unknown = sorted(  # YAML keys may be None, numbers, ...
+        k if isinstance(k, str) else repr(k)
+        for k in set(data) - set(SceneSpec.__dataclass_fields__)
+    )
     if unknown:
         raise ConfigError(f"{path}: unknown scene spec keys: {', '.join(unknown)}")
     try:

@@ -227,7 +227,8 @@ def config_from_dict(cls: type, data: dict, where: str = "config"):
     """Build dataclass ``cls`` from a mapping; unknown keys and wrong types raise."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    # YAML keys may be None, numbers, ...
+    unknown = sorted(k if isinstance(k, str) else repr(k) for k in set(data) - names)
     if unknown:
         raise ConfigError(
             f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} "

@@ -159,6 +159,10 @@ def visible_points(
     """One ray per pixel over the mesh's projected bounding box (pixel centres at integer
     coordinates, as :func:`catpose.geometry.backproject`).
 
+    Training casts one view per crop and step, so unlike
+    :func:`catpose.render.raycast_depth` (the whole image, a new Mitsuba scene per call)
+    it keeps one BVH per mesh size and casts only the box around the object.
+
     Args:
         vertices: ``(V, 3)`` camera-frame vertices (metres, in front of the camera).
         faces: ``(F, 3)``.
