@@ -12,7 +12,7 @@ import numpy as np
 from catpose.cli import main
 from catpose.errors import BackendError
 
-CHECKS = ["torch", "versions", "libllvm", "variant", "render", "gradient"]
+CHECKS = ["torch", "versions", "lock", "libllvm", "variant", "render", "gradient"]
 
 
 def _analytic_tx_gradient():
@@ -26,10 +26,13 @@ def _analytic_tx_gradient():
     return fx * 17.0 * (w(44.0) - w(19.0))
 
 
-def test_a_healthy_installation_passes_every_check_and_exits_0():
+def test_a_healthy_installation_passes_every_check_and_exits_0(tmp_path):
+    from catpose.lockfile import write_lock
+
+    lock = write_lock(tmp_path / "requirements.lock")  # this environment, whatever it holds
     env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
     result = subprocess.run(
-        [sys.executable, "-m", "catpose.cli", "doctor", "--json"],
+        [sys.executable, "-m", "catpose.cli", "doctor", "--json", "--lock", str(lock)],
         env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
@@ -89,3 +92,40 @@ def test_the_json_report_of_a_broken_backend(monkeypatch, capsys):
     statuses = {c["name"]: c["status"] for c in report["checks"]}
     assert report["healthy"] is False and statuses["libllvm"] == "fail"
     assert statuses["render"] == statuses["gradient"] == "skip"
+
+
+def test_drift_from_the_lock_is_a_warning_naming_each_package(tmp_path, monkeypatch, capsys):
+    import catpose.cli.doctor as doctor
+
+    for name in ("_render", "_gradient"):  # covered by the healthy test; not needed here
+        monkeypatch.setattr(doctor, name, lambda: doctor.Check("stub", "ok", "not run"))
+    numpy_version = metadata.version("numpy")  # the oracle: what importlib sees installed
+    lock = tmp_path / "requirements.lock"
+    lock.write_text(f"numpy=={numpy_version}\nscipy==0.1.0\nnot-installed-anywhere==1.0\n")
+    assert main(["doctor", "--lock", str(lock)]) == 0  # a warning, not a failure
+    out = capsys.readouterr().out
+    line = next(line for line in out.splitlines() if line.split()[:2] == ["WARN", "lock"])
+    assert "2 of 3 packages differ" in line
+    assert f"scipy {metadata.version('scipy')} (lock 0.1.0)" in line
+    assert "not-installed-anywhere missing (lock 1.0)" in line and "numpy" not in line
+    assert "make setup" in out and "healthy, with warnings" in out
+
+    lock.write_text(f"numpy=={numpy_version}\n")
+    assert main(["doctor", "--json", "--lock", str(lock)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    check = next(c for c in report["checks"] if c["name"] == "lock")
+    assert check["status"] == "ok" and "all 1 packages" in check["detail"]
+
+
+def test_a_missing_or_broken_lock(tmp_path, monkeypatch, capsys):
+    import catpose.cli.doctor as doctor
+
+    assert main(["doctor", "--lock", str(tmp_path / "nope.lock")]) == 2
+    err = capsys.readouterr().err
+    assert "nope.lock" in err and len(err.strip().splitlines()) == 1
+    broken = tmp_path / "broken.lock"
+    broken.write_text("numpy>=1\n")
+    check = doctor._lock(broken)
+    assert check.status == "warn" and "line 1" in check.detail and "make lock" in check.fix
+    monkeypatch.setattr("catpose.lockfile.find_lock", lambda start=None: None)
+    assert doctor._lock(None).status == "skip"

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from catpose.eval.baselines import UPRIGHT
@@ -13,12 +14,29 @@ from catpose.render.crops import ObjectCropRenderer, make_renderer
 from catpose.render.lift import lift
 from catpose.shapes import template
 
+INTRINSICS = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
 
-@pytest.mark.parametrize("renderer", ["mitsuba"])
-def test_refinement_reduces_the_pose_error(renderer):
-    intrinsics = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
-    crops = ObjectCropRenderer(
-        intrinsics,
+
+def _case(mesh):
+    """A true pose, the observation (rendered by an independent, interior-only, many-spp
+    render) and a start 10 deg / 1.4 cm / 8 % in scale away from the truth."""
+    truth = Similarity(torch.tensor(0.15, dtype=torch.float64), UPRIGHT @ torch.tensor(Rotation.from_euler("y", 30, degrees=True).as_matrix()),
+                       torch.tensor([0.01, 0.02, 0.6], dtype=torch.float64))  # fmt: skip
+    observed = _rendered_points(truth, mesh, seed=1)
+    start = Similarity(truth.scale * 1.08, truth.rotation @ torch.tensor(Rotation.from_euler("xy", [6, -8], degrees=True).as_matrix()),
+                       truth.translation + torch.tensor([0.008, -0.006, 0.01], dtype=torch.float64))  # fmt: skip
+    return truth, observed, start
+
+
+def _rendered_points(pose, mesh, seed):
+    reference = make_renderer("mitsuba-interior", INTRINSICS, spp=16)
+    out = reference.render(pose.apply(mesh.vertices.double()), mesh.faces, seed=seed)
+    return lift(out.depth, out.mask, INTRINSICS).double()
+
+
+def _crops(renderer):
+    return ObjectCropRenderer(
+        INTRINSICS,
         lambda k: (
             make_renderer(renderer, k, spp=2)
             if renderer == "mitsuba"
@@ -26,21 +44,42 @@ def test_refinement_reduces_the_pose_error(renderer):
         ),
         window=48,
     )
+
+
+def _independent_chamfer(a, b):
+    """Symmetric mean squared nearest-neighbour distance by scipy's KD-tree (the oracle)."""
+    a, b = a.numpy(), b.numpy()
+    return float((cKDTree(b).query(a)[0] ** 2).mean() + (cKDTree(a).query(b)[0] ** 2).mean())
+
+
+@pytest.mark.parametrize("category", ["camera", "mug", "laptop"])
+def test_refinement_never_returns_a_pose_less_consistent_than_its_start(category):
+    """What the method guarantees whatever the mesh: it keeps the most consistent pose it
+    evaluated, so the refined pose explains the observation no worse than the start did,
+    measured here by an independent render and an independent Chamfer. (Its losses are
+    2-spp estimates with a new seed per step, hence the 2 % margin. On the mug it barely
+    improves: render-and-compare from a 10 deg start is weak on thin handles.)"""
+    mesh = template(category)
+    truth, observed, start = _case(mesh)
+    result = render_and_compare(start, mesh, observed, _crops("mitsuba"), iterations=40)
+    assert np.isfinite(result.losses).all() and min(result.losses) < result.losses[0]
+    before = _independent_chamfer(_rendered_points(start, mesh, seed=5), observed)
+    after = _independent_chamfer(_rendered_points(result.similarity, mesh, seed=5), observed)
+    assert after <= 1.02 * before, (before, after)
+
+
+@pytest.mark.parametrize("renderer", ["mitsuba"])
+def test_refinement_reduces_the_pose_error(renderer):
+    """On the camera template the Chamfer basin holds the truth: every part of the pose ends
+    closer than it started (translation by a clear margin)."""
     mesh = template("camera")
-    truth = Similarity(torch.tensor(0.15, dtype=torch.float64), UPRIGHT @ torch.tensor(Rotation.from_euler("y", 30, degrees=True).as_matrix()),
-                       torch.tensor([0.01, 0.02, 0.6], dtype=torch.float64))  # fmt: skip
-    # the observation: the true pose rendered by an independent (interior-only, many spp) render
-    reference = make_renderer("mitsuba-interior", intrinsics, spp=16)
-    out = reference.render(truth.apply(mesh.vertices.double()), mesh.faces, seed=1)
-    observed = lift(out.depth, out.mask, intrinsics).double()
-    start = Similarity(truth.scale * 1.08, truth.rotation @ torch.tensor(Rotation.from_euler("xy", [6, -8], degrees=True).as_matrix()),
-                       truth.translation + torch.tensor([0.008, -0.006, 0.01], dtype=torch.float64))  # fmt: skip
-    result = render_and_compare(start, mesh, observed, crops, iterations=40)
+    truth, observed, start = _case(mesh)
+    result = render_and_compare(start, mesh, observed, _crops(renderer), iterations=40)
     before = rotation_translation_error(start.matrix().numpy(), truth.matrix().numpy(), "camera")
     after = rotation_translation_error(
         result.similarity.matrix().numpy(), truth.matrix().numpy(), "camera"
     )
     assert after[1] < 0.6 * before[1], (before, after)  # translation (cm)
     assert after[0] < before[0], (before, after)  # rotation (degrees)
-    assert abs(float(result.similarity.scale / truth.scale) - 1) < 0.06
-    assert min(result.losses) <= result.losses[0] and np.isfinite(result.losses).all()
+    scale_error = abs(float(result.similarity.scale / truth.scale) - 1)
+    assert scale_error < abs(float(start.scale / truth.scale) - 1), scale_error

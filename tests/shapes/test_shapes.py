@@ -102,14 +102,72 @@ def test_instances_of_a_category_differ_measurably(category):
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
-def test_shipped_template_files_match_the_code(category):
-    from pathlib import Path
+def test_the_template_is_the_shipped_file(category):
+    import trimesh
 
-    from catpose.geometry import load_mesh
+    from catpose.shapes.shipped import template_path
 
-    shipped = load_mesh(
-        Path(__file__).resolve().parents[2] / "scenes" / "templates" / f"{category}.obj"
+    # the oracle reads the OBJ with trimesh directly (vertex order kept)
+    shipped = trimesh.load(template_path(category), force="mesh", process=False)
+    mesh = template(category)
+    np.testing.assert_array_equal(mesh.faces.numpy(), shipped.faces)
+    np.testing.assert_allclose(mesh.vertices.double().numpy(), shipped.vertices, atol=1e-7)
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_shipped_template_files_are_the_surface_the_code_builds(category):
+    """The staleness guard: compared as surfaces, so another triangulation of the same shape
+    (a new manifold3d release) passes and a changed family fails. Oracle: exact
+    point-to-surface distances of trimesh (``closest_point``) from samples of each mesh."""
+    import trimesh
+
+    from catpose.shapes.shipped import SURFACE_TOLERANCE, generate_template, template_path
+
+    shipped = trimesh.load(template_path(category), force="mesh", process=False)
+    built = generate_template(category).to_trimesh()
+    worst = 0.0
+    for source, target in ((built, shipped), (shipped, built)):
+        points = np.concatenate([source.sample(3000, seed=1), source.vertices])
+        _, distance, _ = trimesh.proximity.closest_point(target, points)
+        worst = max(worst, float(distance.max()))
+    assert worst <= SURFACE_TOLERANCE, f"run `make templates` ({category}: {worst:.2e})"
+
+
+def test_surface_difference_ignores_triangulation_and_measures_a_displacement():
+    import trimesh
+
+    from catpose.geometry import TriangleMesh
+    from catpose.shapes.shipped import SURFACE_TOLERANCE, surface_difference
+
+    box = trimesh.creation.box((0.6, 0.5, 0.4))
+    coarse = TriangleMesh.from_trimesh(box, torch.float64)
+    # the same surface, other vertices, faces and order
+    fine_v, fine_f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.05)
+    order = np.random.default_rng(0).permutation(len(fine_f))
+    fine = TriangleMesh(torch.as_tensor(fine_v), torch.as_tensor(fine_f[order]))
+    same = surface_difference(coarse, fine)
+    assert same.hausdorff < 1e-9 and same.same_surface()
+    # the vertices of one face pushed out by 3e-3: the Hausdorff distance is that push,
+    # the Chamfer a fraction of it
+    pushed = fine_v.copy()
+    pushed[np.isclose(pushed[:, 0], 0.3), 0] += 3e-3
+    moved = surface_difference(
+        coarse, TriangleMesh(torch.as_tensor(pushed), torch.as_tensor(fine_f))
     )
-    current = template(category)
-    assert torch.equal(shipped.faces, current.faces)
-    assert (shipped.vertices - current.vertices).abs().max() < 1e-6  # regenerate them if this fails
+    assert moved.hausdorff == pytest.approx(3e-3, rel=1e-2)  # up to the slanted edge strips
+    assert 0 < moved.chamfer < 3e-3 and not moved.same_surface(SURFACE_TOLERANCE)
+
+
+def test_template_command_writes_files_that_check_and_flags_a_changed_one(tmp_path, capsys):
+    from catpose.io.meshes import load_mesh, save_mesh
+    from catpose.shapes.shipped import main
+
+    assert main(["write", "--dir", str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{c}.obj" for c in CATEGORIES)
+    assert main(["check", "--dir", str(tmp_path)]) == 0
+    mug = load_mesh(tmp_path / "mug.obj")
+    save_mesh(tmp_path / "mug.obj", mug.with_vertices(mug.vertices * 1.01))
+    capsys.readouterr()
+    assert main(["check", "--dir", str(tmp_path)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines if "DIFFERENT" in line] == ["mug"]

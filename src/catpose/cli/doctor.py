@@ -1,12 +1,16 @@
-"""``catpose doctor``: check the installation and say what to fix."""
+"""``catpose doctor``: check the installation and say what to fix.
+
+Checks fail (exit code 1) when catpose cannot work; the dependency-lock check only
+warns: other versions than the tested ones usually work, but results may differ.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 __all__ = ["Check", "PINS", "add_parser", "run", "run_checks"]
 
@@ -19,7 +23,10 @@ GRADIENT_TOLERANCE = 0.05
 
 @dataclass(frozen=True)
 class Check:
-    """The outcome of one check: ``status`` is ``ok``, ``fail`` or ``skip``."""
+    """The outcome of one check: ``status`` is ``ok``, ``warn``, ``fail`` or ``skip``.
+
+    Only ``fail`` makes the installation unhealthy.
+    """
 
     name: str
     status: str
@@ -34,11 +41,20 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         description=(
             "Check the installation: Python and torch, the Mitsuba and Dr.Jit versions against "
             "catpose's pins, the libLLVM Dr.Jit will load, the selected variant, a tiny depth "
-            "render and its gradient against a central finite difference. Prints what to fix "
-            "for every failing check; exit code 0 when everything is healthy, 1 otherwise."
+            "render and its gradient against a central finite difference; and it warns when "
+            "an installed version differs from the dependency lock (requirements.lock) the "
+            "test suite passed with. Prints what to fix for every failing check; exit code 0 "
+            "when everything is healthy (warnings included), 1 otherwise."
         ),
     )
     parser.add_argument("--json", action="store_true", help="machine-readable output")
+    parser.add_argument(
+        "--lock",
+        type=Path,
+        default=None,
+        help="dependency lock to compare with (default: requirements.lock of the checkout "
+        "catpose runs from, if any)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -77,6 +93,35 @@ def _versions() -> Check:
             f"install the pinned versions: pip install {' '.join(wrong)} (or `make setup`)",
         )
     return Check("versions", "ok", ", ".join(found))
+
+
+def _lock(path: Path | None) -> Check:
+    from catpose.errors import FileError
+    from catpose.lockfile import find_lock, lock_drift, read_lock
+
+    path = find_lock() if path is None else path
+    if path is None:
+        return Check(
+            "lock",
+            "skip",
+            "no requirements.lock beside this installation (installed from a wheel?); "
+            "pass --lock PATH to compare",
+        )
+    try:
+        locked = read_lock(path)
+    except FileError as exc:
+        return Check("lock", "warn", f"cannot read the lock: {exc}", "regenerate it: `make lock`")
+    drift = lock_drift(locked)
+    if not drift:
+        return Check("lock", "ok", f"all {len(locked)} packages as locked in {path}")
+    shown = ", ".join(d.describe() for d in drift[:6]) + (", ..." if len(drift) > 6 else "")
+    return Check(
+        "lock",
+        "warn",
+        f"{len(drift)} of {len(locked)} packages differ from {path}: {shown}",
+        "`make setup` installs the locked versions (tested); after `make test` passes with "
+        "these, `make lock` records them",
+    )
 
 
 def _libllvm() -> Check:
@@ -205,9 +250,15 @@ def _guarded(name: str, check: Callable[[], Check]) -> Check:
         )
 
 
-def run_checks() -> list[Check]:
-    """All checks in order; those that need a failed one are skipped."""
+def run_checks(lock: Path | None = None) -> list[Check]:
+    """All checks in order; those that need a failed one are skipped.
+
+    Args:
+        lock: Dependency lock to compare the installed versions with (default: the
+            checkout's ``requirements.lock``, when catpose runs from one).
+    """
     results = [_guarded("torch", _python_and_torch), _guarded("versions", _versions)]
+    results.append(_guarded("lock", lambda: _lock(lock)))
     results.append(_guarded("libllvm", _libllvm))
     variant = _guarded("variant", _backend) if results[-1].status == "ok" else None
     if variant is None:
@@ -223,8 +274,13 @@ def run_checks() -> list[Check]:
 
 
 def run(args: argparse.Namespace) -> int:
-    results = run_checks()
-    healthy = all(r.status == "ok" for r in results)
+    if args.lock is not None and not args.lock.is_file():
+        from catpose.errors import MissingFileError
+
+        raise MissingFileError(args.lock, "no such lock file (--lock)")
+    results = run_checks(args.lock)
+    healthy = all(r.status != "fail" for r in results)
+    warned = any(r.status == "warn" for r in results)
     if args.json:
         print(json.dumps({"healthy": healthy, "checks": [asdict(r) for r in results]}, indent=1))
     else:
@@ -232,5 +288,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.status.upper():4s} {r.name:9s} {r.detail}")
             if r.fix:
                 print(f"     {'':9s} fix: {r.fix}")
-        print("healthy" if healthy else "NOT healthy: fix the lines marked FAIL", file=sys.stdout)
+        if not healthy:
+            print("NOT healthy: fix the lines marked FAIL")
+        else:
+            print("healthy, with warnings (lines marked WARN)" if warned else "healthy")
     return 0 if healthy else 1

@@ -89,11 +89,20 @@ def make_instance(category: str, seed: int) -> ShapeInstance:
 
 @cache
 def _template(name: str) -> TriangleMesh:
-    return _normalised(FAMILIES[name].mean().build())[0]
+    from catpose.shapes.shipped import load_template
+
+    return load_template(name)
 
 
 def template(category: str) -> TriangleMesh:
-    """The category template: the family at the midpoint of every parameter range."""
+    """The category template: the family at the midpoint of every parameter range.
+
+    Read from the mesh shipped with the package (``catpose/shapes/templates/``), not
+    rebuilt: the boolean unions that build it triangulate differently from one
+    manifold3d release to the next, and a template must be the same mesh everywhere.
+    ``python -m catpose.shapes.shipped write`` (``make templates``) regenerates the files.
+    The mesh is cached: the same object every call (do not modify it in place).
+    """
     return _template(category_info(category).name)
 
 
