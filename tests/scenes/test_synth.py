@@ -70,6 +70,11 @@ def test_rendered_depth_mask_and_nocs_maps_agree_with_trimesh(tmp_path):
         )
         == 0
     )
+    assert _maps_agree_with_trimesh(out) > 0
+
+
+def _maps_agree_with_trimesh(out) -> int:
+    """Check every frame of ``out`` against trimesh ray casting; returns the instances checked."""
     checked = 0
     for gt_path in sorted(out.glob("*_gt.json")):
         name = gt_path.name[:4]
@@ -127,7 +132,9 @@ def test_rendered_depth_mask_and_nocs_maps_agree_with_trimesh(tmp_path):
             obj = (np.linalg.inv(np.asarray(inst["sRT"])) @ pts.T).T[:, :3] + 0.5
             assert np.abs(obj - coord[sel]).max() < 1.5 / 255 + 1e-3
             checked += 1
-    assert checked > 0
+    return checked
+
+
 
 
 def test_synth_resumes_and_is_deterministic(tmp_path):
@@ -212,6 +219,8 @@ def test_bad_specs_are_rejected(tmp_path):
         SceneSpec(categories=["teapot"])
     with pytest.raises(ConfigError, match="sensor"):
         SceneSpec(sensor="lidar")
+    with pytest.raises(ConfigError, match="shape_split must be one of all, train, test"):
+        SceneSpec(shape_split="validation")
     assert (
         main(["synth", "--spec", str(bad), "--out", str(tmp_path / "x"), "--num-scenes", "1"]) == 2
     )
@@ -249,3 +258,47 @@ def test_structured_light_axial_noise_follows_the_formula():
         sigma = 0.0012 + 0.0019 * (distance - 0.4) ** 2
         expected = np.sqrt(sigma**2 + 0.001**2 / 12)  # plus the 1 mm quantisation
         assert float(residual.std()) == pytest.approx(expected, rel=0.15)
+
+
+@pytest.mark.parametrize("angle", [70.0, 150.0])
+def test_laptops_at_the_extreme_lid_angles_render_with_correct_maps_and_sizes(
+    tmp_path, monkeypatch, angle
+):
+    from catpose.shapes import families
+
+    ranges = families.LaptopParams.ranges()
+    monkeypatch.setattr(
+        families.LaptopParams, "ranges", classmethod(lambda cls: {**ranges, "lid_angle_deg": (angle, angle)})
+    )
+    out = tmp_path / "data"
+    spec = _spec(tmp_path, categories=["laptop"], objects=[1, 2], views=1, distance=[1.0, 1.2])
+    assert main(["synth", "--spec", str(spec), "--out", str(out), "--num-scenes", "2", "--quiet"]) == 0
+    assert _maps_agree_with_trimesh(out) >= 2
+    import trimesh
+
+    for gt_path in sorted(out.glob("*_gt.json")):
+        for inst in json.loads(gt_path.read_text())["instances"]:
+            mesh = trimesh.load(out / inst["mesh"], force="mesh", process=False)
+            # the metric box: the object-frame mesh's extents times the pose's scale
+            np.testing.assert_allclose(inst["size"], mesh.extents * inst["scale"], rtol=1e-6)
+            assert inst["shape_split"] in ("train", "test")
+            # the opening angle shows in the height: lid 150 deg lies back, 70 deg leans forward
+            lid_height = mesh.extents[1] / mesh.extents[2]
+            assert (lid_height < 0.75) if angle == 150.0 else (lid_height > 0.9), lid_height
+
+
+def test_the_shape_split_flag_draws_every_instance_from_that_split(tmp_path):
+    from catpose.shapes import make_instance
+
+    for split in ("train", "test"):
+        out = tmp_path / split
+        args = ["synth", "--spec", str(_spec(tmp_path, views=1)), "--out", str(out)]
+        assert main([*args, "--num-scenes", "3", "--shape-split", split, "--quiet"]) == 0
+        instances = [i for p in out.glob("*_gt.json") for i in json.loads(p.read_text())["instances"]]
+        assert len(instances) >= 3
+        for inst in instances:
+            assert inst["shape_split"] == split
+            # the shape is the split's instance of that seed (the oracle rebuilds it)
+            again = make_instance(inst["category"], inst["shape_seed"], split).mesh
+            written = load_mesh(out / inst["mesh"])
+            assert torch.allclose(written.vertices, again.vertices, atol=1e-6)

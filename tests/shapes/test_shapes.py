@@ -43,7 +43,7 @@ def test_mug_handle_points_to_plus_x_and_laptop_lid_opens_up():
     for seed in range(3):
         laptop = make_instance("laptop", seed)
         angle = laptop.params.lid_angle_deg
-        assert 60 <= angle <= 130
+        assert 70 <= angle <= 150
         # The lid rises above the base: the y extent grows with the opening angle.
         extent = laptop.mesh.to_trimesh().extents
         assert extent[1] > 0.25 * extent[0]
@@ -65,11 +65,14 @@ def test_registry_and_metric_sizes():
     with pytest.raises(UnknownCategoryError):
         make_instance("chair", 0)
     rng = np.random.default_rng(0)
-    mesh = template("mug")
-    height = float(mesh.vertices[:, 1].max() - mesh.vertices[:, 1].min())
-    for _ in range(20):
-        scale = metric_scale(mesh, "mug", rng)
-        assert 0.08 <= scale * height <= 0.13
+    for category in CATEGORIES:
+        info = category_info(category)
+        for seed in range(4):
+            extents = make_instance(category, seed).mesh.to_trimesh().extents
+            size = {"x": extents[0], "y": extents[1], "max": max(extents[0], extents[1])}
+            for _ in range(5):
+                metric = metric_scale(make_instance(category, seed).mesh, category, rng) * size[info.size_axis]
+                assert info.height_range[0] - 1e-9 <= metric <= info.height_range[1] + 1e-9
 
 
 def test_handle_region_finds_the_handle_and_undoes_the_normalisation():

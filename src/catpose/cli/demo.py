@@ -128,13 +128,15 @@ def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
         DemoStep(
             f"render {args.train_scenes} training scenes",
             ["synth", "--spec", str(args.spec), "--out", str(train), "--num-scenes",
-             str(args.train_scenes), "--workers", str(args.workers), *q],
+             str(args.train_scenes), "--shape-split", "train", "--workers", str(args.workers),
+             *q],
             _frames(train) >= args.train_scenes * views, 0.3 * args.train_scenes,
         ),
         DemoStep(
-            f"render {args.test_scenes} test scenes (other seeds)",
+            f"render {args.test_scenes} test scenes (other seeds, held-out shapes)",
             ["synth", "--spec", str(args.spec), "--out", str(test), "--num-scenes",
-             str(args.test_scenes), "--seed", "1000000", "--workers", str(args.workers), *q],
+             str(args.test_scenes), "--seed", "1000000", "--shape-split", "test",
+             "--workers", str(args.workers), *q],
             _frames(test) >= args.test_scenes * views, 0.3 * args.test_scenes,
         ),
         DemoStep(

@@ -24,6 +24,13 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--num-scenes", type=int, required=True, help="number of scenes")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    parser.add_argument(
+        "--shape-split",
+        choices=("all", "train", "test"),
+        default=None,
+        help="part of each shape family to draw instances from (overrides the spec's "
+        "shape_split): test is a held-out quadrant of the family's parameters, train the rest",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -39,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     spec = load_spec(args.spec)
+    if args.shape_split is not None:
+        import dataclasses
+
+        spec = dataclasses.replace(spec, shape_split=args.shape_split)
     backend.init()
     written = synthesize(
         spec, args.out, args.num_scenes, args.seed, progress=not args.quiet, workers=args.workers

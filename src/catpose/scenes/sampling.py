@@ -87,7 +87,7 @@ def sample_scene(spec: SceneSpec, seed: int) -> Scene:
     instances, scales, yaws = [], [], []
     for _ in range(count):
         category = spec.categories[int(rng.integers(len(spec.categories)))]
-        instance = make_instance(category, int(rng.integers(2**31)))
+        instance = make_instance(category, int(rng.integers(2**31)), spec.shape_split)
         instances.append(instance)
         scales.append(metric_scale(instance.mesh, category, rng))
         yaws.append(float(rng.uniform(0, 2 * math.pi)))

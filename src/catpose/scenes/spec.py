@@ -29,6 +29,9 @@ class SceneSpec:
         sensor: ``clean`` or ``structured_light``.
         baseline: Projector-camera baseline of the structured-light sensor (m).
         samples_per_axis: ``n`` for ``n x n`` rays per pixel of the clean render.
+        shape_split: Which part of each shape family instances come from: ``all``,
+            ``train`` or ``test`` (a held-out quadrant of the family's parameter space, so
+            that test shapes are combinations never seen in training).
     """
 
     name: str = "tabletop"
@@ -42,6 +45,7 @@ class SceneSpec:
     sensor: str = "clean"
     baseline: float = 0.075
     samples_per_axis: int = 1
+    shape_split: str = "all"
 
     def __post_init__(self) -> None:
         unknown = [c for c in self.categories if c not in CATEGORIES]
@@ -77,6 +81,12 @@ class SceneSpec:
             Intrinsics.parse(self.intrinsics)
         except InputError as exc:
             raise ConfigError(f"spec {exc}") from None
+        from catpose.shapes import SPLITS
+
+        if not isinstance(self.shape_split, str) or self.shape_split not in SPLITS:
+            raise ConfigError(
+                f"spec shape_split must be one of {', '.join(SPLITS)}, got {self.shape_split!r}"
+            )
         if not isinstance(self.sensor, str) or self.sensor not in SENSORS:
             raise ConfigError(
                 f"spec sensor must be one of {', '.join(SENSORS)}, got {self.sensor!r}"

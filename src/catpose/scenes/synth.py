@@ -100,6 +100,7 @@ def synthesize_scene(spec: SceneSpec, out: Path, index: int, seed: int) -> int:
                     "handle_visible": bool(frame.handle_visible[k]),
                     "mesh": mesh_paths[k],
                     "shape_seed": obj.instance.seed,
+                    "shape_split": obj.instance.params.split(),
                 }
             )
             meta.append((k + 1, info.nocs_id, Path(mesh_paths[k]).stem))

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from catpose.geometry import TriangleMesh, normalize_to_unit_diagonal
-from catpose.shapes.families import FAMILIES
+from catpose.shapes.families import FAMILIES, SPLITS
 from catpose.shapes.registry import CATEGORIES, CATEGORY_INFO, CategoryInfo, category_info
 
 __all__ = [
@@ -26,6 +26,7 @@ __all__ = [
     "category_info",
     "ShapeInstance",
     "make_instance",
+    "SPLITS",
     "template",
     "metric_scale",
     "handle_region",
@@ -78,11 +79,19 @@ def _normalised(mesh) -> tuple[TriangleMesh, tuple[float, float, float], float]:
     return normalised, tuple(float(c) for c in centre), float(diagonal)
 
 
-def make_instance(category: str, seed: int) -> ShapeInstance:
-    """A random instance of ``category`` (same seed, same mesh)."""
+def make_instance(category: str, seed: int, split: str = "all") -> ShapeInstance:
+    """A random instance of ``category`` (same seed and split, same mesh).
+
+    Args:
+        category: One of :data:`CATEGORIES`.
+        seed: Random seed.
+        split: ``"all"`` (the whole family), ``"train"`` or ``"test"``: the held-out part
+            of the family's parameter space (:data:`~catpose.shapes.families.SPLITS`), whose
+            shapes are parameter combinations that ``train`` instances never have.
+    """
     info = category_info(category)
     family = FAMILIES[info.name]
-    params = family.sample(np.random.default_rng(int(seed)))
+    params = family.sample(np.random.default_rng(int(seed)), split)
     mesh, centre, diagonal = _normalised(params.build())
     return ShapeInstance(mesh, info.name, params, int(seed), centre, diagonal)
 
@@ -109,12 +118,14 @@ def template(category: str) -> TriangleMesh:
 def metric_scale(mesh: TriangleMesh, category: str, rng: np.random.Generator) -> float:
     """A realistic metric scale (bounding-box diagonal, metres) for a normalised mesh.
 
-    Draws the category's real-world height (or width) uniformly from its range and
-    converts it to the diagonal through the mesh's own proportions.
+    Draws the category's real-world height, width or largest extent (its
+    :attr:`~catpose.shapes.CategoryInfo.size_axis`) uniformly from its range and converts
+    it to the diagonal through the mesh's own proportions.
     """
     info = category_info(category)
-    axis = 1 if info.size_axis == "y" else 0
-    extent = float(mesh.vertices[:, axis].max() - mesh.vertices[:, axis].min())
+    extents = mesh.vertices.max(0).values - mesh.vertices.min(0).values
+    axis = {"x": 0, "y": 1}.get(info.size_axis)
+    extent = float(extents[:2].max() if axis is None else extents[axis])
     size = float(rng.uniform(*info.height_range))
     return size / extent
 
@@ -133,4 +144,5 @@ def handle_region(instance: ShapeInstance, points: np.ndarray) -> np.ndarray:
         return np.zeros(len(points), dtype=bool)
     family = np.asarray(points, dtype=np.float64) * instance.diagonal + np.asarray(instance.centre)
     radial = np.hypot(family[:, 0], family[:, 2])  # the cup's axis is the family's y axis
-    return radial > instance.params.radius * 1.02
+    cup = instance.params.outer_radius(family[:, 1])
+    return radial > cup * 1.02 + 1e-3

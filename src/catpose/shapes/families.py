@@ -16,6 +16,7 @@ import numpy as np
 
 __all__ = [
     "FAMILIES",
+    "SPLITS",
     "BottleParams",
     "BowlParams",
     "CanParams",
@@ -31,6 +32,12 @@ def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi))
 
 
+SPLITS = ("all", "train", "test")
+"""Parts of a family's parameter space: ``test`` is one quadrant of its two
+:meth:`~_Params.split_parameters` (the first above its midpoint, the second below), ``train``
+the rest, so test shapes are combinations that training never sees."""
+
+
 @dataclass(frozen=True)
 class _Params:
     """Base: ranges are ``{field: (lo, hi)}``; ``sample`` draws each uniformly and
@@ -41,9 +48,37 @@ class _Params:
         raise TypeError(f"{cls.__name__} is not a shape family (families define their ranges)")
 
     @classmethod
-    def sample(cls, rng: np.random.Generator):
+    def split_parameters(cls) -> tuple[str, str]:
+        """The two parameters whose held-out combination makes the ``test`` split."""
+        raise TypeError(f"{cls.__name__} is not a shape family")
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator, split: str = "all"):
+        """Draw every parameter uniformly from its range, within ``split`` (see :data:`SPLITS`).
+
+        Raises:
+            InputError: ``split`` is not one of :data:`SPLITS`.
+        """
+        if split not in SPLITS:
+            from catpose.errors import InputError
+
+            raise InputError(f"shape split must be one of {', '.join(SPLITS)}, got {split!r}")
         ranges = cls.ranges()
-        return cls(**{f.name: _uniform(rng, *ranges[f.name]) for f in fields(cls)})
+        while True:  # rejection: the test quadrant is 1/4 of the space, train 3/4
+            params = cls(**{f.name: _uniform(rng, *ranges[f.name]) for f in fields(cls)})
+            if split == "all" or params.split() == split:
+                return params
+
+    def split(self) -> str:
+        """``"test"`` if these parameters lie in the held-out quadrant, else ``"train"``."""
+        first, second = self.split_parameters()
+        ranges = self.ranges()
+
+        def unit(name):
+            lo, hi = ranges[name]
+            return (getattr(self, name) - lo) / (hi - lo) if hi > lo else 0.5
+
+        return "test" if unit(first) > 0.5 and unit(second) < 0.5 else "train"
 
     @classmethod
     def mean(cls):
@@ -77,160 +112,308 @@ def _union(meshes):
     return trimesh.boolean.union(meshes, engine="manifold")
 
 
+def _lerp(lo: float, hi: float, t: float) -> float:
+    return lo + (hi - lo) * t
+
+
+def _difference(solid, cut):
+    import trimesh
+
+    return trimesh.boolean.difference([solid, cut], engine="manifold")
+
+
+def _tube_loop(path: np.ndarray, radius: float, sides: int = 12):
+    """A closed tube of circular cross-section along a closed planar path in the x-y plane.
+
+    Args:
+        path: ``(N, 3)`` points of the closed centre line (the last joins the first), z = 0.
+        radius: Tube radius.
+        sides: Vertices around each cross-section.
+    """
+    import trimesh
+
+    n = len(path)
+    tangent = np.roll(path, -1, axis=0) - np.roll(path, 1, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.cross(tangent, [0.0, 0.0, 1.0])  # in the path's plane, perpendicular to it
+    angles = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
+    rings = (
+        path[:, None, :]
+        + radius * np.cos(angles)[None, :, None] * normal[:, None, :]
+        + radius * np.sin(angles)[None, :, None] * np.array([0.0, 0.0, 1.0])
+    )
+    vertices = rings.reshape(-1, 3)
+    faces = []
+    for i in range(n):
+        j = (i + 1) % n
+        for k in range(sides):
+            l = (k + 1) % sides
+            a, b, c, d = i * sides + k, i * sides + l, j * sides + l, j * sides + k
+            faces += [[a, b, c], [a, c, d]]
+    mesh = trimesh.Trimesh(vertices, np.asarray(faces), process=False)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def _superellipse(centre, a: float, b: float, exponent: float, n: int = 40) -> np.ndarray:
+    """``(n, 3)`` points of |x/a|^p + |y/b|^p = 1 around ``centre`` in the x-y plane (p = 2:
+    an ellipse; larger p: squarer)."""
+    t = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    c, s = np.cos(t), np.sin(t)
+    x = centre[0] + a * np.sign(c) * np.abs(c) ** (2 / exponent)
+    y = centre[1] + b * np.sign(s) * np.abs(s) ** (2 / exponent)
+    return np.stack([x, y, np.zeros_like(x)], axis=1)
+
+
+def _box(extents, centre):
+    import trimesh
+
+    box = trimesh.creation.box(extents=extents)
+    box.apply_translation(centre)
+    return box
+
+
 @dataclass(frozen=True)
 class BottleParams(_Params):
+    """Bottles from squat jars to wine bottles (family height 1).
+
+    ``shoulder_shape`` is the exponent of a superellipse quarter from the body to the neck:
+    1 a straight slope, 2 a round shoulder, larger values a square one. ``waist`` narrows
+    the middle of the body; ``cap`` above 0.03 adds a screw cap of that height (minus 0.03).
+    """
+
     body_radius: float
     body_height: float
     shoulder_height: float
-    neck_radius: float
-    neck_length: float
+    shoulder_shape: float
+    neck_ratio: float
+    waist: float
+    cap: float
+
+    @classmethod
+    def split_parameters(cls):
+        return ("body_radius", "neck_ratio")
 
     @classmethod
     def ranges(cls):
         return {
-            "body_radius": (0.16, 0.26),
-            "body_height": (0.45, 0.65),
-            "shoulder_height": (0.08, 0.2),
-            "neck_radius": (0.05, 0.09),
-            "neck_length": (0.12, 0.3),
+            "body_radius": (0.11, 0.36),
+            "body_height": (0.3, 0.68),
+            "shoulder_height": (0.06, 0.24),
+            "shoulder_shape": (0.8, 4.0),
+            "neck_ratio": (0.22, 0.7),
+            "waist": (0.0, 0.14),
+            "cap": (0.0, 0.11),
         }
 
     def build(self):
-        r, h, s, rn, ln = (
-            self.body_radius,
-            self.body_height,
-            self.shoulder_height,
-            self.neck_radius,
-            self.neck_length,
-        )
-        profile = [(0.0, 0.0), (r - 0.02, 0.0)] + _arc((r - 0.02, 0.02), 0.02, -math.pi / 2, 0, 4)[
-            1:
-        ]
-        profile += [(r, h)]
-        profile += [(rn + (r - rn) * (1 - t) ** 1.5, h + s * t) for t in np.linspace(0.1, 1.0, 8)]
-        profile += [
-            (rn, h + s + ln),
-            (rn * 1.15, h + s + ln),
-            (rn * 1.15, h + s + ln + 0.04),
-            (0.0, h + s + ln + 0.04),
-        ]
+        r, hb, hs = self.body_radius, self.body_height, self.shoulder_height
+        rn = max(self.neck_ratio * r, 0.03)
+        cap = max(self.cap - 0.03, 0.0)
+        neck_top = max(1.0 - cap, hb + hs + 0.05)
+        ts = np.linspace(0.0, 1.0, 9)
+        body = [(r * (1 - self.waist * math.sin(math.pi * t) ** 2), hb * t) for t in ts[1:-1]]
+        p = self.shoulder_shape
+        shoulder = [(rn + (r - rn) * (1 - t**p) ** (1 / p), hb + hs * t) for t in ts]
+        profile = [(0.0, 0.0), (r - 0.015, 0.0), (r, 0.015), *body, *shoulder]
+        profile += [(rn, neck_top)]
+        if cap > 0:
+            profile += [(rn * 1.22, neck_top), (rn * 1.22, neck_top + cap)]
+            profile += [(0.0, neck_top + cap)]
+        else:
+            profile += [(rn * 1.12, neck_top), (rn * 1.12, neck_top + 0.02), (0.0, neck_top + 0.02)]
         return _revolve(profile)
 
 
 @dataclass(frozen=True)
 class BowlParams(_Params):
-    radius: float
+    """Bowls from shallow, plate-like dishes to deep bowls (rim radius 1).
+
+    ``flare`` bends the wall (below 1: steep sides, above 1: a rounded, flaring one);
+    ``foot`` above 0.02 adds a foot ring of that height (minus 0.02).
+    """
+
     depth: float
     wall: float
-    foot_radius: float
+    base_radius: float
     flare: float
+    foot: float
+    lip: float
+
+    @classmethod
+    def split_parameters(cls):
+        return ("depth", "flare")
 
     @classmethod
     def ranges(cls):
         return {
-            "radius": (0.5, 0.6),
-            "depth": (0.22, 0.34),
-            "wall": (0.02, 0.04),
-            "foot_radius": (0.18, 0.28),
-            "flare": (0.6, 1.4),
+            "depth": (0.1, 1.0),
+            "wall": (0.025, 0.08),
+            "base_radius": (0.22, 0.65),
+            "flare": (0.6, 2.6),
+            "foot": (0.0, 0.08),
+            "lip": (0.0, 0.06),
         }
 
     def build(self):
-        r, d, w, rf, k = self.radius, self.depth, self.wall, self.foot_radius, self.flare
+        d, w, rb, k = self.depth, self.wall, self.base_radius, self.flare
+        foot = max(self.foot - 0.02, 0.0)
         ts = np.linspace(0.0, 1.0, 14)
-        outer = [(rf + (r - rf) * t ** (1 / k), d * t) for t in ts]
+        outer = [(rb + (1.0 - rb) * t ** (1 / k), foot + d * t) for t in ts]
+        outer[-1] = (1.0 + self.lip, foot + d)
+        inner_base = max(rb - w, 0.05)
         inner = [
-            (max(rf - w, 0.02) + (r - w - max(rf - w, 0.02)) * t ** (1 / k), w + (d - w) * t)
+            (inner_base + (1.0 - w - inner_base) * t ** (1 / k), foot + w + (d - w) * t)
             for t in ts[::-1]
         ]
-        profile = [(0.0, 0.0)] + outer + inner + [(0.0, w)]
+        inner[0] = (1.0 + self.lip - w, foot + d)
+        if foot > 0:
+            base = [(0.0, foot), (rb * 0.8, foot), (rb * 0.8, 0.0), (rb, 0.0)]
+        else:
+            base = [(0.0, 0.0), (rb, 0.0)]
+        profile = base + outer[1:] + inner + [(0.0, foot + w)]
         return _revolve(profile)
 
 
 @dataclass(frozen=True)
 class CanParams(_Params):
-    radius: float
+    """Cans from tuna tins to tall energy drinks (radius 1): ``height`` 0.7 to 4.8 radii,
+    a ``neck`` narrowing the top by that fraction of the radius, a rolled ``rim``."""
+
     height: float
+    neck: float
+    neck_height: float
     rim: float
 
     @classmethod
+    def split_parameters(cls):
+        return ("height", "neck")
+
+    @classmethod
     def ranges(cls):
-        return {"radius": (0.18, 0.3), "height": (0.6, 0.9), "rim": (0.01, 0.025)}
+        return {
+            "height": (0.7, 4.8),
+            "neck": (0.0, 0.2),
+            "neck_height": (0.05, 0.4),
+            "rim": (0.02, 0.08),
+        }
 
     def build(self):
-        r, h, e = self.radius, self.height, self.rim
-        profile = [(0.0, 0.0), (r - 2 * e, 0.0), (r, 2 * e), (r, h - 2 * e), (r - e, h), (0.0, h)]
+        h, e = self.height, self.rim
+        top = 1.0 - self.neck
+        hn = min(self.neck_height, 0.3 * h)
+        profile = [(0.0, 0.0), (1.0 - 2 * e, 0.0), (1.0, 2 * e), (1.0, h - hn - e)]
+        profile += [(top, h - e), (top - e, h), (0.0, h)]
         return _revolve(profile)
 
 
 @dataclass(frozen=True)
 class MugParams(_Params):
+    """Mugs from espresso cups to tall travel mugs (family height 1), handle on +x.
+
+    The cup's outer radius at height fraction ``t`` is ``radius * (1 + (taper - 1) t +
+    belly sin(pi t) + flare ((t - 0.8) / 0.2)^2 [t > 0.8])``. The handle is a tube along a
+    superellipse loop (``squareness`` 2: round, larger: D-shaped to square) reaching
+    ``reach`` beyond the wall, ``span`` high (half), centred at ``attach`` of the height;
+    the cup's cavity is cut out after the union, so nothing of the loop shows inside.
+    """
+
     radius: float
-    height: float
+    taper: float
+    belly: float
+    flare: float
     wall: float
-    handle_size: float
-    handle_height: float
-    handle_thickness: float
+    span: float
+    reach: float
+    squareness: float
+    thickness: float
+    attach: float
+
+    @classmethod
+    def split_parameters(cls):
+        return ("radius", "squareness")
 
     @classmethod
     def ranges(cls):
         return {
-            "radius": (0.32, 0.45),
-            "height": (0.8, 1.1),
-            "wall": (0.03, 0.06),
-            "handle_size": (0.22, 0.34),
-            "handle_height": (0.4, 0.6),
-            "handle_thickness": (0.035, 0.06),
+            "radius": (0.24, 0.8),
+            "taper": (0.7, 1.35),
+            "belly": (-0.04, 0.14),
+            "flare": (0.0, 0.14),
+            "wall": (0.025, 0.06),
+            "span": (0.16, 0.36),
+            "reach": (0.1, 0.32),
+            "squareness": (2.0, 6.0),
+            "thickness": (0.025, 0.06),
+            "attach": (0.38, 0.62),
         }
 
-    def build(self):
-        import trimesh
-
-        r, h, w = self.radius, self.height, self.wall
-        cup = _revolve([(0.0, 0.0), (r, 0.0), (r, h), (r - w, h), (r - w, w), (0.0, w)])
-        handle = trimesh.creation.torus(
-            major_radius=self.handle_size * h * 0.8,
-            minor_radius=self.handle_thickness * h,
-            major_sections=32,
-            minor_sections=12,
+    def outer_radius(self, y: np.ndarray | float) -> np.ndarray:
+        """The cup's outer radius at family height ``y`` (the cup stands on y = 0, top y = 1)."""
+        t = np.clip(np.asarray(y, dtype=np.float64), 0.0, 1.0)
+        rim = np.where(t > 0.8, ((t - 0.8) / 0.2) ** 2, 0.0)
+        return self.radius * (
+            1 + (self.taper - 1) * t + self.belly * np.sin(math.pi * t) + self.flare * rim
         )
-        # The torus ring lies in the x-y plane, centred beside the wall at the handle height.
-        handle.apply_translation([r + 0.35 * self.handle_size * h, self.handle_height * h, 0.0])
-        return _union([cup, handle])
+
+    def build(self, with_handle: bool = True):
+        """The mug's mesh (``with_handle=False``: the cup alone, same cavity)."""
+        heights = np.linspace(0.0, 1.0, 16)
+        outer = [(0.0, 0.0)] + [(float(self.outer_radius(y)), float(y)) for y in heights]
+        solid = _revolve(outer + [(0.0, 1.0)])
+        w = self.wall
+        cavity_heights = np.linspace(w, 1.0, 14)
+        cavity = [(0.0, w)] + [(float(self.outer_radius(y)) - w, float(y)) for y in cavity_heights]
+        cavity += [(float(self.outer_radius(1.0)) - w, 1.05), (0.0, 1.05)]
+        centre_y = self.attach
+        span = min(self.span, 0.95 - self.thickness - centre_y, centre_y - self.thickness - 0.05)
+        wall_x = float(self.outer_radius(centre_y))
+        inset = 0.5 * self.radius
+        a = 0.5 * (self.reach + inset)
+        loop = _superellipse((wall_x - inset + a, centre_y), a, span, self.squareness)
+        if with_handle:
+            solid = _union([solid, _tube_loop(loop, self.thickness)])
+        return _difference(solid, _revolve(cavity))
 
 
 @dataclass(frozen=True)
 class LaptopParams(_Params):
-    width: float
+    """Laptops (width 1): lid opening angle 70-150 deg, base and lid thickness, aspect."""
+
     depth: float
     thickness: float
+    lid_ratio: float
     lid_angle_deg: float
+
+    @classmethod
+    def split_parameters(cls):
+        return ("lid_angle_deg", "depth")
 
     @classmethod
     def ranges(cls):
         return {
-            "width": (1.0, 1.0),
-            "depth": (0.62, 0.75),
-            "thickness": (0.02, 0.04),
-            "lid_angle_deg": (60.0, 130.0),
+            "depth": (0.55, 0.8),
+            "thickness": (0.015, 0.05),
+            "lid_ratio": (0.4, 1.0),
+            "lid_angle_deg": (70.0, 150.0),
         }
 
     def build(self):
         import trimesh
 
-        w, d, t = self.width, self.depth, self.thickness
-        base = trimesh.creation.box(extents=[w, t, d])
-        base.apply_translation([0.0, t / 2, 0.0])
-        lid = trimesh.creation.box(extents=[w, t * 0.8, d])
+        w, d, t = 1.0, self.depth, self.thickness
+        tl = max(t * self.lid_ratio, 0.008)
+        base = _box([w, t, d], [0.0, t / 2, 0.0])
+        lid = _box([w, tl, d], [0.0, tl / 2, d / 2])
         # The lid hinges on the base's back edge (z = -d/2, y = t) and opens towards +z.
-        lid.apply_translation([0.0, t * 0.4, d / 2])
         angle = math.radians(self.lid_angle_deg)
         lid.apply_transform(
             trimesh.transformations.rotation_matrix(-(math.pi - angle), [1, 0, 0], [0, 0, 0])
         )
         lid.apply_transform(trimesh.transformations.rotation_matrix(math.pi, [0, 1, 0]))
         lid.apply_translation([0.0, t, -d / 2])
-        hinge = trimesh.creation.cylinder(radius=t * 0.6, height=w * 0.98, sections=16)
+        hinge = trimesh.creation.cylinder(radius=max(t, tl) * 0.6, height=w * 0.98, sections=16)
         hinge.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [0, 1, 0]))
         hinge.apply_translation([0.0, t, -d / 2])
         return _union([base, lid, hinge])
@@ -238,38 +421,50 @@ class LaptopParams(_Params):
 
 @dataclass(frozen=True)
 class CameraParams(_Params):
-    body_width: float
+    """Cameras (body width 1): compact to DSLR proportions, pancake to zoom lenses, an
+    off-centre lens, a grip (above 0.05) and a viewfinder hump (above 0.04)."""
+
     body_height: float
     body_depth: float
     lens_radius: float
     lens_length: float
+    lens_offset: float
     grip: float
+    hump: float
+
+    @classmethod
+    def split_parameters(cls):
+        return ("lens_length", "body_depth")
 
     @classmethod
     def ranges(cls):
         return {
-            "body_width": (1.0, 1.0),
-            "body_height": (0.55, 0.75),
-            "body_depth": (0.3, 0.45),
-            "lens_radius": (0.18, 0.28),
-            "lens_length": (0.2, 0.6),
-            "grip": (0.12, 0.22),
+            "body_height": (0.45, 0.8),
+            "body_depth": (0.18, 0.5),
+            "lens_radius": (0.14, 0.32),
+            "lens_length": (0.05, 0.95),
+            "lens_offset": (-0.22, 0.12),
+            "grip": (0.0, 0.26),
+            "hump": (0.0, 0.24),
         }
 
     def build(self):
         import trimesh
 
-        w, h, d = self.body_width, self.body_height, self.body_depth
-        body = trimesh.creation.box(extents=[w, h, d])
-        lens = trimesh.creation.cylinder(
-            radius=self.lens_radius, height=self.lens_length + d / 2, sections=32
-        )
-        lens.apply_translation([-0.08 * w, -0.05 * h, (self.lens_length + d / 2) / 2])
-        grip = trimesh.creation.box(extents=[self.grip * w, 0.9 * h, d * 1.35])
-        grip.apply_translation([0.5 * w - 0.5 * self.grip * w, -0.03 * h, 0.1 * d])
-        finder = trimesh.creation.box(extents=[0.3 * w, 0.16 * h, 0.6 * d])
-        finder.apply_translation([-0.08 * w, 0.5 * h + 0.06 * h, 0.0])
-        return _union([body, lens, grip, finder])
+        w, h, d = 1.0, self.body_height, self.body_depth
+        radius = min(self.lens_radius, 0.45 * h)
+        parts = [_box([w, h, d], [0.0, 0.0, 0.0])]
+        lens = trimesh.creation.cylinder(radius=radius, height=self.lens_length + d / 2, sections=32)
+        lens.apply_translation([self.lens_offset * w, -0.05 * h, (self.lens_length + d / 2) / 2])
+        parts.append(lens)
+        if self.grip > 0.05:
+            g = self.grip * w
+            parts.append(_box([g, 0.9 * h, d * 1.5], [0.5 * w - 0.5 * g, -0.03 * h, 0.2 * d]))
+        if self.hump > 0.04:
+            parts.append(
+                _box([0.3 * w, self.hump * h * 2, 0.6 * d], [self.lens_offset * w, 0.5 * h, 0.0])
+            )
+        return _union(parts)
 
 
 FAMILIES = {

@@ -18,9 +18,11 @@ class CategoryInfo:
         nocs_id: Class id in NOCS files (1-6; 0 is a distractor).
         symmetric: Rotationally symmetric about the object's +y axis (for mug: only when
             the handle is hidden, which the evaluation decides per instance).
-        height_range: Realistic metric height (y extent) in metres; for laptops and
-            cameras, whose height depends on the lid angle or grip, the *width* (x extent).
-        size_axis: Which extent ``height_range`` refers to: ``"y"`` or ``"x"``.
+        height_range: Realistic metric size in metres of the extent ``size_axis`` names.
+        size_axis: Which extent ``height_range`` refers to: ``"y"`` (height), ``"x"``
+            (width: laptops and cameras, whose height depends on the lid angle or grip, and
+            bowls, from plates to deep bowls) or ``"max"`` (the larger of the two: cans
+            from tuna tins to tall drinks, bottles from squat jars, mugs from espresso cups).
     """
 
     name: str
@@ -33,12 +35,12 @@ class CategoryInfo:
 CATEGORY_INFO: dict[str, CategoryInfo] = {
     info.name: info
     for info in (
-        CategoryInfo("bottle", 1, True, (0.16, 0.32)),
-        CategoryInfo("bowl", 2, True, (0.05, 0.10)),
+        CategoryInfo("bottle", 1, True, (0.12, 0.32), "max"),
+        CategoryInfo("bowl", 2, True, (0.12, 0.26), "x"),
         CategoryInfo("camera", 3, False, (0.10, 0.16), "x"),
-        CategoryInfo("can", 4, True, (0.09, 0.16)),
+        CategoryInfo("can", 4, True, (0.08, 0.17), "max"),
         CategoryInfo("laptop", 5, False, (0.28, 0.40), "x"),
-        CategoryInfo("mug", 6, False, (0.08, 0.13)),
+        CategoryInfo("mug", 6, False, (0.08, 0.16), "max"),
     )
 }
 CATEGORIES: tuple[str, ...] = tuple(CATEGORY_INFO)
