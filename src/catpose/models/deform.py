@@ -84,9 +84,11 @@ class DeformNet(nn.Module):
             else []
         )
         width = sum(config.channels) + 2 * config.channels[-1]
-        layers: list[nn.Module] = []
+        # LayerNorm + GELU: with plain ReLUs the head died in training (3-8 % of units
+        # active after 200 steps, offsets constant over the vertices to 1e-4).
+        layers: list[nn.Module] = [nn.LayerNorm(width)]
         for hidden in config.head:
-            layers += [nn.Linear(width, hidden), nn.ReLU()]
+            layers += [nn.Linear(width, hidden), nn.GELU()]
             width = hidden
         last = nn.Linear(width, 3)
         nn.init.normal_(last.weight, std=1e-3)  # start near the template, not at zero:
