@@ -4,8 +4,10 @@ Every batch holds crops of one category (they share the template mesh). The orde
 epoch ``e`` depends only on ``(seed, e)``: crops are shuffled within their category,
 cut into global batches, and the batches shuffled. A global batch is split into equal
 contiguous slices, one per rank, so ``W`` processes with per-rank batch ``b`` see
-exactly the crops one process sees with batch ``W * b``. Incomplete batches are cut to
-a multiple of the world size (a batch smaller than it is dropped).
+exactly the crops one process sees with batch ``W * b``. A category's last, incomplete
+batch is left out of the epoch, whatever ``W`` (a remainder cut to a multiple of ``W``
+would make ``W`` processes train on other crops than one process); the shuffle changes
+which crops those are from epoch to epoch, so every crop is used.
 """
 
 from __future__ import annotations
@@ -46,15 +48,11 @@ def epoch_batches(
     for category in sorted(set(categories)):
         members = [i for i, c in enumerate(categories) if c == category]
         order = [members[i] for i in torch.randperm(len(members), generator=generator).tolist()]
-        for start in range(0, len(order), batch_size):
+        for start in range(0, len(order) - batch_size + 1, batch_size):
             batches.append(order[start : start + batch_size])
     shuffled = [batches[i] for i in torch.randperm(len(batches), generator=generator).tolist()]
-    out = []
-    for batch in shuffled:  # trimmed after the shuffle: the order does not depend on W
-        share = len(batch) // world_size
-        if share:
-            out.append(batch[rank * share : (rank + 1) * share])
-    return out
+    share = batch_size // world_size
+    return [batch[rank * share : (rank + 1) * share] for batch in shuffled]
 
 
 def collate_crops(items: list[dict], indices: list[int] | None = None) -> dict:

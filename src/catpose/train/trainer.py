@@ -153,8 +153,9 @@ def train_stage(
             batches = batches[: optim.max_steps_per_epoch]
         if not batches:
             raise TrainingError(
-                f"no training batch: {len(categories)} crops for a global batch of "
-                f"{config.data.batch_size} on {context.world_size} process(es)"
+                f"no training batch: {len(categories)} crops, and no category has the "
+                f"{config.data.batch_size} crops of one global batch (data.batch_size; "
+                f"{context.world_size} process(es))"
             )
         bar = tqdm(
             total=len(batches),
