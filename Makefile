@@ -46,7 +46,7 @@ test-latest: llvm
 	$(LATEST)/bin/python -m pip install --quiet -c $(LATEST)/torch-constraint.txt \
 	  --upgrade --upgrade-strategy eager --no-build-isolation -e '.[dev]'
 	$(if $(TRY),$(LATEST)/bin/python -m pip install --quiet -c $(LATEST)/torch-constraint.txt $(TRY))
-	-$(LATEST)/bin/python -m catpose.lockfile check $(LOCK)
+	@$(LATEST)/bin/python -m catpose.lockfile check $(LOCK) || echo "test-latest: trying the versions above instead of $(LOCK)"
 	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
 
 lock:
