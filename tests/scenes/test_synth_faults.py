@@ -47,8 +47,10 @@ def test_sigkill_at_a_random_moment_then_rerun_gives_identical_files(spec, tmp_p
     env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
     out = tmp_path / "killed"
     # Kill once some frames are complete, after a random extra delay (mid-frame, mid-write
-    # or between frames: wherever it lands).
-    wanted = rng.randint(1, total - 2)
+    # or between frames: wherever it lands). A warm frame takes ~50 ms here, so the kill
+    # lands at least three frames before the end; should the machine be faster still, a
+    # kill after the last frame is also a valid case (then nothing may be lost at all).
+    wanted = rng.randint(1, total - 3)
     process = subprocess.Popen(
         [sys.executable, "-m", "catpose.cli", *_args(spec, out)],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -58,12 +60,12 @@ def test_sigkill_at_a_random_moment_then_rerun_gives_identical_files(spec, tmp_p
         if len(list(out.glob("*_gt.json"))) >= wanted:
             break
         time.sleep(0.005)
-    time.sleep(rng.uniform(0.0, 0.15))
+    time.sleep(rng.uniform(0.0, 0.05))
     process.send_signal(signal.SIGKILL)
     assert process.wait() == -signal.SIGKILL, "synth finished before it could be killed"
     survived = _files(out)
     complete = [name for name in survived if name.endswith("_gt.json")]
-    assert wanted <= len(complete) < total
+    assert wanted <= len(complete) <= total
     for name, data in survived.items():  # what survived is either final or a temporary
         if not name.split("/")[-1].startswith("."):
             assert data == expected[name], name

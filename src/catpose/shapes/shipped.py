@@ -10,8 +10,8 @@ shipped with the package. Only an explicit command rewrites the files::
     python -m catpose.shapes.shipped check    # compare the code's geometry with the files
 
 ``check`` compares *surfaces* (exact point-to-surface distances of samples of each mesh
-to the other: Chamfer and Hausdorff), not bytes, so a new triangulation of the same shape passes and a changed shape
-fails.
+to the other: Chamfer and Hausdorff), not bytes, so a new triangulation of the same
+shape passes and a changed shape fails.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from catpose.errors import BackendError
+from catpose.errors import CatposeError
 from catpose.geometry import TriangleMesh
 
 __all__ = [
@@ -43,8 +43,10 @@ TEMPLATE_DIR = Path(__file__).resolve().with_name("templates")
 
 SURFACE_TOLERANCE = 1e-4
 """Largest Hausdorff distance (unit-diagonal frame) at which two meshes are one surface:
-0.1 mm on a 1 m object, 10 um on a mug. The shipped files round coordinates to 1e-8; a
-family parameter moved by 1 % of its range moves the surface by more than 1e-3."""
+0.1 mm on a 1 m object, 10 um on a mug. Measured: the shipped files (coordinates rounded
+to 1e-8) are 3e-9 to 9e-9 from the code's meshes; a family parameter moved by 1 % of its
+range moves the surface by 1.6e-4 to 3.8e-3 (parameters that only rescale the whole
+shape are cancelled by the normalisation)."""
 
 
 def template_path(category: str) -> Path:
@@ -96,7 +98,7 @@ def _distances_to_surface(points, mesh: TriangleMesh):
     try:
         _, distance, _ = trimesh.proximity.closest_point(mesh.to_trimesh(), points)
     except ImportError as exc:  # trimesh needs rtree for its triangle tree
-        raise BackendError(
+        raise CatposeError(
             f"comparing surfaces needs rtree ({exc}); install catpose[dev] or `pip install rtree`"
         ) from exc
     return distance
