@@ -135,8 +135,6 @@ def _maps_agree_with_trimesh(out) -> int:
     return checked
 
 
-
-
 def test_synth_resumes_and_is_deterministic(tmp_path):
     spec = _spec(tmp_path, sensor="structured_light")
     first, second = tmp_path / "a", tmp_path / "b"
@@ -268,11 +266,15 @@ def test_laptops_at_the_extreme_lid_angles_render_with_correct_maps_and_sizes(
 
     ranges = families.LaptopParams.ranges()
     monkeypatch.setattr(
-        families.LaptopParams, "ranges", classmethod(lambda cls: {**ranges, "lid_angle_deg": (angle, angle)})
+        families.LaptopParams,
+        "ranges",
+        classmethod(lambda cls: {**ranges, "lid_angle_deg": (angle, angle)}),
     )
     out = tmp_path / "data"
     spec = _spec(tmp_path, categories=["laptop"], objects=[1, 2], views=1, distance=[1.0, 1.2])
-    assert main(["synth", "--spec", str(spec), "--out", str(out), "--num-scenes", "2", "--quiet"]) == 0
+    assert (
+        main(["synth", "--spec", str(spec), "--out", str(out), "--num-scenes", "2", "--quiet"]) == 0
+    )
     assert _maps_agree_with_trimesh(out) >= 2
     import trimesh
 
@@ -294,7 +296,9 @@ def test_the_shape_split_flag_draws_every_instance_from_that_split(tmp_path):
         out = tmp_path / split
         args = ["synth", "--spec", str(_spec(tmp_path, views=1)), "--out", str(out)]
         assert main([*args, "--num-scenes", "3", "--shape-split", split, "--quiet"]) == 0
-        instances = [i for p in out.glob("*_gt.json") for i in json.loads(p.read_text())["instances"]]
+        instances = [
+            i for p in out.glob("*_gt.json") for i in json.loads(p.read_text())["instances"]
+        ]
         assert len(instances) >= 3
         for inst in instances:
             assert inst["shape_split"] == split

@@ -71,7 +71,10 @@ def test_registry_and_metric_sizes():
             extents = make_instance(category, seed).mesh.to_trimesh().extents
             size = {"x": extents[0], "y": extents[1], "max": max(extents[0], extents[1])}
             for _ in range(5):
-                metric = metric_scale(make_instance(category, seed).mesh, category, rng) * size[info.size_axis]
+                metric = (
+                    metric_scale(make_instance(category, seed).mesh, category, rng)
+                    * size[info.size_axis]
+                )
                 assert info.height_range[0] - 1e-9 <= metric <= info.height_range[1] + 1e-9
 
 

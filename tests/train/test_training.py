@@ -16,9 +16,9 @@ import yaml
 
 from catpose.cli import main
 from catpose.train import DeformStage, RegisterStage, load_checkpoint, load_config
-from catpose.train.stages import load_deform_net
 from catpose.train.batches import collate_crops, epoch_batches
 from catpose.train.datasets import training_datasets
+from catpose.train.stages import load_deform_net
 
 SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
 
@@ -276,7 +276,12 @@ def test_two_process_gloo_ddp_matches_one_process_with_the_same_global_batch(cro
     # changes nothing the network computes
     with torch.no_grad():
         outputs = [
-            torch.cat([net(i["template_vertices"][None].float(), i["points"][None]).flatten() for i in items])
+            torch.cat(
+                [
+                    net(i["template_vertices"][None].float(), i["points"][None]).flatten()
+                    for i in items
+                ]
+            )
             for net in nets
         ]
     same_batch = float((outputs[0] - outputs[1]).abs().max())

@@ -454,7 +454,9 @@ class CameraParams(_Params):
         w, h, d = 1.0, self.body_height, self.body_depth
         radius = min(self.lens_radius, 0.45 * h)
         parts = [_box([w, h, d], [0.0, 0.0, 0.0])]
-        lens = trimesh.creation.cylinder(radius=radius, height=self.lens_length + d / 2, sections=32)
+        lens = trimesh.creation.cylinder(
+            radius=radius, height=self.lens_length + d / 2, sections=32
+        )
         lens.apply_translation([self.lens_offset * w, -0.05 * h, (self.lens_length + d / 2) / 2])
         parts.append(lens)
         if self.grip > 0.05:
