@@ -319,3 +319,20 @@ def test_resume_with_networks_of_another_size_is_a_clear_error(crops, tmp_path):
         and "cannot resume" in other.stderr
         and "Traceback" not in other.stderr
     )
+
+
+def test_a_category_with_fewer_crops_than_a_batch_is_named_in_a_warning(crops, tmp_path):
+    """Batches are full and of one category, so such a category would silently not train."""
+    config = load_config(SMOKE, ["data.val_fraction=0"])
+    train, _ = training_datasets(config, crops)
+    counts = {c: train.categories.count(c) for c in set(train.categories)}
+    small, large = min(counts, key=counts.get), max(counts, key=counts.get)
+    assert counts[small] < counts[large], counts  # the fixture's mugs and bowls differ
+    args = ["train", "deform", "--config", str(SMOKE), "--data", str(crops), "--quiet",
+            "--out", str(tmp_path), "--set", "data.val_fraction=0",
+            "--set", f"data.batch_size={counts[small] + 1}",
+            "--set", "deform.optim.epochs=1", "--set", "deform.optim.max_steps_per_epoch=1"]  # fmt: skip
+    with pytest.warns(UserWarning, match="not trained on") as record:
+        assert main(args) == 0
+    message = str(record[0].message)
+    assert small in message and large not in message, message

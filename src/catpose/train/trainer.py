@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -145,6 +146,13 @@ def train_stage(
         )
 
     categories = train_data.categories
+    starved = sorted(c for c in set(categories) if categories.count(c) < config.data.batch_size)
+    if starved and context.is_main:  # every batch is full and of one category
+        warnings.warn(
+            f"{stage.name}: fewer crops than data.batch_size={config.data.batch_size} of "
+            f"{', '.join(starved)}: not trained on (lower data.batch_size or add scenes)",
+            stacklevel=2,
+        )
     while epoch < optim.epochs:
         batches = epoch_batches(
             categories, config.data.batch_size, config.seed, epoch, context.rank, context.world_size
