@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 __all__ = ["add_parser", "run"]
@@ -47,8 +48,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     spec = load_spec(args.spec)
     if args.shape_split is not None:
-        import dataclasses
-
         spec = dataclasses.replace(spec, shape_split=args.shape_split)
     backend.init()
     written = synthesize(
