@@ -22,10 +22,11 @@ def main() -> None:
     args = parser.parse_args()
 
     from catpose import backend
-    from catpose.eval.baselines import icp_baseline, refine_with_icp
+    from catpose.eval.baselines import icp_baseline
     from catpose.geometry import Intrinsics, Similarity, TriangleMesh, sample_surface
     from catpose.models import DeformNet, RegistrationNet
     from catpose.pipeline import PoseEstimator
+    from catpose.refine import refine_with_icp
     from catpose.shapes import template
     from catpose.train.config import load_config
 

@@ -3,13 +3,13 @@
 ``PoseEstimator.from_checkpoint(RUN)`` loads the two trained stages (the registration
 checkpoint carries the frozen DeformNet it was trained with). ``estimate`` deforms
 the category template to the observed points, registers it (test-time groups),
-optionally refines with ICP on the rendered visible points (Ours+ICP), and scores
-the result by its geometric consistency with the observation.
+optionally refines the pose (:mod:`catpose.refine`: ICP on the rendered visible points,
+or render-and-compare), and scores the result by how well the posed mesh explains the
+observation (:func:`catpose.refine.consistency`).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,13 +19,14 @@ import torch
 from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
+from catpose.refine import consistency, refine_with_icp, render_and_compare, visible_points
 from catpose.shapes import category_info, template
 
 __all__ = ["REFINEMENTS", "MIN_OBSERVED_POINTS", "PoseResult", "PoseEstimator", "box_pose"]
 
 REFINEMENTS = ("none", "icp", "rc")
 """Refinements after registration: none, ICP on the rendered visible points (Ours+ICP),
-render-and-compare with the estimator's renderer (:mod:`catpose.eval.refine`)."""
+render-and-compare with the estimator's renderer (both in :mod:`catpose.refine`)."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
@@ -51,8 +52,9 @@ class PoseResult:
         similarity: Object (normalised frame) -> camera, metres.
         size: ``(3,)`` metric extents of the deformed mesh.
         mesh: The deformed template, normalised object frame.
-        score: Confidence in ``(0, 1]``: ``exp(-rms / 1 cm)`` of the rendered-vs-observed
-            Chamfer (1 when nothing could be rendered to compare: see ``visible``).
+        score: Confidence in ``[0, 1]``: :func:`catpose.refine.consistency` of the
+            visible points with the observation (0 when nothing of the posed mesh is
+            visible); the evaluation ranks detections by it.
         category: The category.
         visible: Points lifted from the rendered pose (camera frame).
     """
@@ -158,20 +160,10 @@ class PoseEstimator:
         intrinsics: Intrinsics,
     ) -> torch.Tensor:
         """Camera-frame points lifted from the rendered depth of the posed mesh."""
-        from catpose.render.lift import lift
-
         if self.renderer_name == "none":  # a model trained without rendering: every vertex
             with torch.no_grad():
                 return similarity.apply(mesh.vertices.to(similarity.dtype))
-        renderer, camera, window = self._crop_renderer(intrinsics).prepare(observed)
-        with torch.no_grad():
-            out = renderer.render(
-                similarity.apply(mesh.vertices.to(similarity.dtype)),
-                mesh.faces,
-                seed=0,
-                window=window,
-            )
-            return lift(out.depth, out.mask, camera, window=out.window)
+        return visible_points(self._crop_renderer(intrinsics), similarity, mesh, observed)
 
     @torch.no_grad()
     def estimate_points(
@@ -233,25 +225,16 @@ class PoseEstimator:
             similarity = self.registration_net(mesh_points, points)[0].to(torch.float64)
         visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         if self.refine == "icp":
-            from catpose.eval.baselines import refine_with_icp
-
             similarity = refine_with_icp(similarity, visible, observed.double())
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         elif self.refine == "rc":
-            from catpose.eval.refine import render_and_compare
-
             with torch.enable_grad():
                 refined = render_and_compare(
                     similarity, mesh, observed, self._crop_renderer(intrinsics), seed=seed
                 )
             similarity = refined.similarity
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
-        score = 1.0
-        if visible.shape[0] >= 8:
-            from catpose.geometry import chamfer_distance
-
-            rms = math.sqrt(float(chamfer_distance(visible, observed.double())))
-            score = math.exp(-rms / 0.01)
+        score = consistency(visible, observed.double(), float(similarity.scale)).score
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
             similarity, float(similarity.scale) * extents, mesh, score, info.name, visible

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_parser", "run"]
+__all__ = ["REFINE_CHOICES", "add_parser", "run"]
+
+REFINE_CHOICES = ("none", "icp", "rc")
+"""``--refine``: :data:`catpose.pipeline.REFINEMENTS`, spelt out so that ``--help`` and bad
+arguments need no torch import (a test keeps the two equal)."""
 
 
 def add_parser(verbs: argparse._SubParsersAction) -> None:
@@ -39,7 +43,11 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument("--model", type=Path, required=True, help="training run folder (RUN)")
     parser.add_argument("--out", type=Path, required=True, help="result JSON")
     parser.add_argument(
-        "--refine", choices=("none", "icp"), default="none", help="ICP refinement (Ours+ICP)"
+        "--refine",
+        choices=REFINE_CHOICES,
+        default="none",
+        help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP) "
+        "or rc (render-and-compare through the model's renderer)",
     )
     parser.add_argument("--viz", type=Path, help="also write a box overlay PNG")
     parser.set_defaults(run=run)

@@ -3,9 +3,9 @@
 - :func:`icp_baseline`: the category template registered to the observed points by
   scaled ICP, initialised from the observation's centroid and extent, upright (object
   +y along camera -y: objects stand on a table below the camera's optical axis).
-- :func:`refine_with_icp` (Ours+ICP): ICP between the *visible* points of the posed
-  deformed mesh (rendered depth lifted to points) and the observed points, the result
-  composed onto the network's pose.
+
+ICP refinement of the network's poses (Ours+ICP) is inference, not a baseline: it lives
+in :mod:`catpose.refine`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import torch
 from catpose.errors import DegenerateInputError
 from catpose.geometry import Similarity, TriangleMesh, icp, sample_surface
 
-__all__ = ["UPRIGHT", "initial_pose", "icp_baseline", "refine_with_icp"]
+__all__ = ["UPRIGHT", "initial_pose", "icp_baseline"]
 
 UPRIGHT = torch.tensor([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]], dtype=torch.float64)
 """Object-to-camera rotation of an upright object seen level: object +y = camera -y,
@@ -53,25 +53,3 @@ def icp_baseline(
         estimate_scale=True,
         max_iterations=iterations,
     )
-
-
-def refine_with_icp(
-    pose: Similarity,
-    visible_points: torch.Tensor,
-    observed_points: torch.Tensor,
-    iterations: int = 30,
-) -> Similarity:
-    """Ours+ICP: align the visible points of the posed mesh ``(R, 3)`` (camera frame) to
-    the observation with scaled ICP and apply that correction after ``pose``.
-
-    Falls back to ``pose`` when fewer than 3 points are visible.
-    """
-    if visible_points.shape[0] < 3:
-        return pose
-    correction = icp(
-        visible_points.double(),
-        observed_points.double(),
-        estimate_scale=True,
-        max_iterations=iterations,
-    )
-    return correction.compose(pose.to(torch.float64))

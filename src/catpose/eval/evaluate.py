@@ -30,14 +30,28 @@ from catpose.eval.nocs_metrics import (
     Detection,
     GroundTruthBox,
     ap_curves,
+    rotation_translation_error,
     summarize,
 )
+from catpose.eval.ranking import roc_auc
 from catpose.eval.shape_metrics import shape_chamfer
 from catpose.geometry import Similarity, sample_surface
 from catpose.pipeline import box_pose
 from catpose.shapes import template
 
 __all__ = ["METHODS", "PROTOCOLS", "MethodResult", "Evaluation", "evaluate"]
+
+
+def _icp_score(crops: dict, intrinsics, pose: Similarity, mesh, points: torch.Tensor) -> float:
+    """The ICP baseline's score: the same consistency as the learned methods', from the
+    visible points of its posed template rendered by Mitsuba in the object's crop."""
+    from catpose.refine import consistency, visible_points
+    from catpose.render.crops import crop_renderer_for
+
+    if intrinsics not in crops:
+        crops[intrinsics] = crop_renderer_for("mitsuba", intrinsics)
+    visible = visible_points(crops[intrinsics], pose, mesh, points)
+    return consistency(visible, points, float(pose.scale)).score
 
 
 def _perturbed_instance(mesh, key: str, strength: float):
@@ -83,6 +97,8 @@ class MethodResult:
     add_s: list[float] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)
     failures: int = 0
+    scores: list[float] = field(default_factory=list)
+    within_10deg5cm: list[bool] = field(default_factory=list)
 
 
 @dataclass
@@ -124,6 +140,7 @@ class Evaluation:
                 float(np.mean(result.seconds)) if result.seconds else 0.0
             )
             summary["failures"] = result.failures
+            summary["score_auc_10deg5cm"] = roc_auc(result.scores, result.within_10deg5cm)
             summary["template_CD"] = {
                 c: float(np.mean(v)) for c, v in result.template_chamfer.items() if v
             }
@@ -187,6 +204,7 @@ def evaluate(
     count = min(len(dataset), max_items) if max_items else len(dataset)
     evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol)
     meshes: dict[str, object] = {}
+    crops: dict = {}  # the ICP baseline's crop renderers (its score), per camera
     for index in tqdm(range(count), desc="eval", disable=not progress, dynamic_ncols=True):
         item = dataset[index]
         truth = item["ground_truth"]
@@ -215,7 +233,7 @@ def evaluate(
                 if name == "icp":
                     mesh = base
                     pose = icp_baseline(mesh, points)
-                    score = 1.0
+                    score = _icp_score(crops, item["intrinsics"], pose, mesh, points)
                 else:
                     estimate = estimators[name].estimate_points(
                         points, item["intrinsics"], category, seed=index,
@@ -229,6 +247,11 @@ def evaluate(
             result.seconds.append(time.perf_counter() - start)
             srt, extents = box_pose(pose, mesh)
             result.detections.append(Detection(frame, category, srt, extents, score))
+            degrees, cm = rotation_translation_error(
+                srt, truth.sRT.numpy(), category, truth.handle_visible
+            )
+            result.scores.append(score)
+            result.within_10deg5cm.append(degrees <= 10.0 and cm <= 5.0)
             result.chamfer.setdefault(category, []).append(
                 shape_chamfer(mesh, true_mesh, 2048, index)
             )

@@ -26,6 +26,7 @@ def summary_table(metrics: dict) -> str:
         "CD (x1e-3)",
         "ADD AUC",
         "ADD-S AUC",
+        "score AUC",
         "s/object",
         "failures",
     ]
@@ -33,17 +34,32 @@ def summary_table(metrics: dict) -> str:
     for name, m in metrics["methods"].items():
         row = [name, *(_fmt(m["mean"][k]) for k in SUMMARY_METRICS), f"{m['mean']['CD']:.2f}",
                _fmt(m["mean"]["ADD_AUC"]), _fmt(m["mean"]["ADDS_AUC"]),
+               _auc(m.get("score_auc_10deg5cm")),
                f"{m['seconds_per_object']:.2f}", str(m["failures"])]  # fmt: skip
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 
+def _auc(value) -> str:
+    return "–" if value is None or not np.isfinite(value) else f"{value:.2f}"
+
+
 def _shape_table(metrics: dict) -> str:
-    lines = ["| method | category | template CD | deformed CD |", "|---|---|---|---|"]
+    """Template and deformed CD per category and their mean; ratio = deformed / template
+    (the template column is the test instances' variety: how far they are from it)."""
+    lines = ["| method | category | template CD | deformed CD | ratio |", "|---|---|---|---|---|"]
     for name, m in metrics["methods"].items():
+        pairs = []
         for category, values in m["per_category"].items():
             tpl = m["template_CD"].get(category, float("nan"))
-            lines.append(f"| {name} | {category} | {tpl:.2f} | {values['CD']:.2f} |")
+            pairs.append((tpl, values["CD"]))
+            lines.append(
+                f"| {name} | {category} | {tpl:.2f} | {values['CD']:.2f} | {values['CD'] / tpl:.2f} |"
+            )
+        finite = [(t, d) for t, d in pairs if np.isfinite(t) and np.isfinite(d)]
+        if finite:
+            t, d = np.mean([p[0] for p in finite]), np.mean([p[1] for p in finite])
+            lines.append(f"| {name} | **mean** | {t:.2f} | {d:.2f} | {d / t:.2f} |")
     return "\n".join(lines)
 
 
@@ -138,6 +154,9 @@ def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays
         "## Per category",
         "",
         _per_category_table(metrics),
+        "",
+        'score AUC: ROC AUC of each method\'s score for "within 10 deg 5 cm" (0.5: the score '
+        "does not rank; the AP columns rank detections by it).",
         "",
         "## Shape: Chamfer distance x1e-3 to the true instance (normalised frame)",
         "",

@@ -11,8 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from catpose.eval.baselines import UPRIGHT
 from catpose.eval.nocs_metrics import rotation_translation_error
-from catpose.eval.refine import render_and_compare
 from catpose.geometry import Intrinsics, Similarity, TriangleMesh
+from catpose.refine import render_and_compare
 from catpose.render.crops import ObjectCropRenderer, make_renderer
 from catpose.render.lift import lift
 from catpose.shapes import template

@@ -1,0 +1,25 @@
+"""Test-time refinement of an estimated pose and the score of how well it explains the
+observation (used by :class:`catpose.pipeline.PoseEstimator` and, through it, by the
+evaluation).
+
+- :func:`refine_with_icp` (``refine="icp"``): scaled ICP of the posed mesh's visible points.
+- :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
+  differentiable renderer.
+- :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
+- :func:`consistency`: the instance's ``score`` in [0, 1].
+"""
+
+from catpose.refine.consistency import DEFAULT_TOLERANCE, Consistency, consistency
+from catpose.refine.icp import refine_with_icp
+from catpose.refine.render_compare import RefineResult, render_and_compare
+from catpose.refine.visibility import visible_points
+
+__all__ = [
+    "Consistency",
+    "DEFAULT_TOLERANCE",
+    "RefineResult",
+    "consistency",
+    "refine_with_icp",
+    "render_and_compare",
+    "visible_points",
+]

@@ -1,0 +1,41 @@
+"""ICP refinement of an estimated pose (``ours+icp``): scaled ICP between the *visible*
+points of the posed deformed mesh (its rendered depth lifted to points) and the observed
+points, the correction composed onto the network's pose."""
+
+from __future__ import annotations
+
+import torch
+
+from catpose.geometry import Similarity, icp
+
+__all__ = ["refine_with_icp"]
+
+
+def refine_with_icp(
+    pose: Similarity,
+    visible_points: torch.Tensor,
+    observed_points: torch.Tensor,
+    iterations: int = 30,
+) -> Similarity:
+    """Align the visible points of the posed mesh to the observation and apply that
+    correction after ``pose``.
+
+    Args:
+        pose: Object-to-camera similarity of the mesh.
+        visible_points: ``(R, 3)`` camera-frame points of the posed mesh that the camera
+            sees (e.g. :meth:`catpose.pipeline.PoseEstimator.visible_points`).
+        observed_points: ``(N, 3)`` camera-frame observed points.
+        iterations: Most ICP iterations.
+
+    Returns:
+        The refined pose (``pose`` itself when fewer than 3 points are visible).
+    """
+    if visible_points.shape[0] < 3:
+        return pose
+    correction = icp(
+        visible_points.double(),
+        observed_points.double(),
+        estimate_scale=True,
+        max_iterations=iterations,
+    )
+    return correction.compose(pose.to(torch.float64))

@@ -1,0 +1,15 @@
+"""``catpose estimate --refine`` offers exactly the estimator's refinements."""
+
+import argparse
+
+from catpose.cli.estimate import REFINE_CHOICES, add_parser
+from catpose.pipeline import REFINEMENTS
+
+
+def test_refine_choices_are_the_estimators():
+    assert tuple(REFINE_CHOICES) == tuple(REFINEMENTS)
+    verbs = argparse.ArgumentParser().add_subparsers()
+    add_parser(verbs)
+    parser = verbs.choices["estimate"]
+    action = next(a for a in parser._actions if a.dest == "refine")
+    assert tuple(action.choices) == tuple(REFINEMENTS)
