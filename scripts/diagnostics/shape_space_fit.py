@@ -1,0 +1,156 @@
+"""Issue-15 diagnostic: a linear shape space learnt label-free from the coarse clouds, fitted
+at test time to the single observed view. How much of the template error can a fit to
+the *partial* observation remove, with the true pose and with the estimated one?
+
+1. Every training instance's coarse cloud is fitted by free per-vertex offsets of its
+   category template (stage 1's loss: 3 CD + 0.1 Lap + 0.01 NC, Adam, batched per
+   category); PCA of the offsets gives the mean offset and K modes scaled by their
+   standard deviations (cached in --offsets).
+2. Each test instance's observed points are taken into the object frame by the true pose
+   (``gt``) or the model's Ours+ICP pose (``est``) and the K coefficients fitted by
+   Adam to the one-sided Chamfer (observed -> surface samples) + prior * |c|^2
+   (``est_pcapose`` also frees a similarity correction).
+3. CD x1e-3 to the true mesh per category: template, DeformNet, each fit.
+
+Measured 2026-12-16 (demo run of 4e69a1f, 40 of its 78 held-out test instances, K=8,
+100 steps, prior 1e-4): template 3.36, DeformNet 3.39 (1.01), gt_pca 1.83 (**0.55**:
+laptop 0.13, bowl 0.33, bottle 0.58, camera 0.55, can 0.89, mug 1.13), est_pca 3.75 (1.12),
+est_pcapose 5.76 (1.71); a free per-vertex fit to the partial view with the true pose:
+1.75. The shape space can nearly halve the error, but only with poses better than ours.
+
+Usage: python scripts/diagnostics/shape_space_fit.py --train RUN/data/train --test RUN/data/test
+          --run RUN --offsets /tmp/offsets.npz [--k 8] [--n 40] [--fit-steps 200]
+"""
+
+import argparse
+import collections
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from catpose.data.crops import ObjectCropDataset
+from catpose.eval.shape_metrics import shape_chamfer
+from catpose.geometry import (
+    Similarity,
+    TriangleMesh,
+    axis_angle_to_matrix,
+    chamfer_distance,
+    nearest_neighbors,
+    sample_surface,
+)
+from catpose.losses import mesh_laplacian_loss, normal_consistency
+from catpose.pipeline import PoseEstimator
+from catpose.train.stages import _Templates
+
+p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+p.add_argument("--train", required=True)
+p.add_argument("--test", required=True)
+p.add_argument("--run", required=True)
+p.add_argument("--offsets", required=True, help="cache of the training fits (.npz)")
+p.add_argument("--k", type=int, default=8)
+p.add_argument("--n", type=int, default=40)
+p.add_argument("--fit-steps", type=int, default=200)
+p.add_argument("--steps", type=int, default=100)
+p.add_argument("--prior", type=float, default=1e-4)
+p.add_argument("--modes", default="gt_pca,est_pca,est_pcapose")
+a = p.parse_args()
+torch.set_num_threads(2)
+T = _Templates("mesh", 0)
+gen = torch.Generator().manual_seed(0)
+t0 = time.time()
+
+if not Path(a.offsets).is_file():
+    ds = ObjectCropDataset(a.train, 512, 64, ground_truth=True, seed=1)
+    seen, clouds = set(), collections.defaultdict(list)
+    for i in range(len(ds)):
+        item = ds[i]
+        if item["ground_truth"].mesh in seen or item["coarse"] is None:
+            continue
+        seen.add(item["ground_truth"].mesh)
+        cloud = item["coarse"].float()
+        clouds[item["category"]].append(cloud[torch.randperm(len(cloud), generator=gen)[:2048]])
+    fits = {}
+    for c, cl in clouds.items():
+        tpl = T.get(c)
+        V, F, C = tpl["vertices"], tpl["faces"], torch.stack(cl)
+        Vb = V[None].expand(len(C), -1, -1)
+        D = torch.zeros_like(Vb, requires_grad=True)
+        opt = torch.optim.Adam([D], lr=2e-3)
+        for _ in range(a.fit_steps):
+            d = Vb + D
+            loss = len(C) * (
+                3 * chamfer_distance(sample_surface(d, F, 1024, gen), C).mean()
+                + 0.1 * mesh_laplacian_loss(Vb, d, F, tpl["laplacian"]).mean()
+                + 0.01 * normal_consistency(d, F, tpl["adjacency"]).mean()
+            )
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        fits[c] = D.detach().numpy()
+        print(f"fitted {len(C)} {c} coarse clouds ({time.time() - t0:.0f}s)", flush=True)
+    np.savez(a.offsets, **fits)
+
+off = np.load(a.offsets)
+basis = {}
+for c in off.files:
+    X = off[c].reshape(len(off[c]), -1).astype(np.float64)
+    mu = X.mean(0)
+    _, S, Vt = np.linalg.svd(X - mu, full_matrices=False)
+    k = min(a.k, len(S))
+    sigma = S[:k] / np.sqrt(max(1, len(X) - 1))
+    basis[c] = (
+        torch.tensor(mu, dtype=torch.float32).view(-1, 3),
+        torch.tensor(Vt[:k] * sigma[:, None], dtype=torch.float32).view(k, -1, 3),
+    )
+
+
+def fit(observed, category, free_pose):
+    tpl = T.get(category)
+    V, F = tpl["vertices"], tpl["faces"]
+    g = torch.Generator().manual_seed(0)
+    mu, B = basis[category]
+    coef = torch.zeros(B.shape[0], requires_grad=True)
+    w, t, ls = (torch.zeros(3, requires_grad=True), torch.zeros(3, requires_grad=True),
+                torch.zeros((), requires_grad=True))  # fmt: skip
+    opt = torch.optim.Adam([coef, w, t, ls] if free_pose else [coef], lr=3e-2)
+    for _ in range(a.steps):
+        shape = V + mu + (coef[:, None, None] * B).sum(0)
+        o = torch.exp(ls) * (observed @ axis_angle_to_matrix(w).T) + t if free_pose else observed
+        loss = 3 * nearest_neighbors(o, sample_surface(shape, F, 2048, g)).distances.mean()
+        loss = loss + a.prior * (coef**2).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return (V + mu + (coef[:, None, None] * B).sum(0)).detach()
+
+
+est = PoseEstimator.from_checkpoint(a.run, refine="icp")
+test = ObjectCropDataset(a.test, num_points=est.config.data.num_points, ground_truth=True, seed=0)
+modes = a.modes.split(",")
+res = collections.defaultdict(lambda: collections.defaultdict(list))
+for i in range(min(a.n, len(test))):
+    item = test[i]
+    c, truth = item["category"], item["ground_truth"]
+    true_mesh = test.truth_mesh(truth)
+    observed = item["points"].double()
+    e = est.estimate_points(observed, item["intrinsics"], c, seed=i)
+    tpl = T.get(c)
+    r = res[c]
+    r["template"].append(shape_chamfer(TriangleMesh(tpl["vertices"].double(), tpl["faces"]), true_mesh, 2048, i))  # fmt: skip
+    r["deformnet"].append(shape_chamfer(e.mesh, true_mesh, 2048, i))
+    for m in modes:
+        pose = Similarity.from_matrix(truth.sRT.double()) if m.startswith("gt") else e.similarity
+        d = fit(pose.inverse().apply(observed).float(), c, m.endswith("pose"))
+        r[m].append(shape_chamfer(TriangleMesh(d.double(), tpl["faces"]), true_mesh, 2048, i))
+cols = ["template", "deformnet", *modes]
+print("category " + " ".join(f"{x:>12s}" for x in cols))
+rows = []
+for c in sorted(res):
+    v = [np.mean(res[c][x]) for x in cols]
+    rows.append(v)
+    print(f"{c:8s} " + " ".join(f"{x:12.2f}" for x in v))
+m = np.mean(rows, 0)
+print("mean     " + " ".join(f"{x:12.2f}" for x in m))
+print("ratio    " + " ".join(f"{x / m[0]:12.2f}" for x in m))
