@@ -35,7 +35,10 @@ def main() -> None:
     config = load_config(args.recipe)
     torch.manual_seed(0)
     estimator = PoseEstimator(
-        DeformNet(config.deform.model), RegistrationNet(config.register.model), config
+        DeformNet(config.deform.model),
+        RegistrationNet(config.register.model),
+        config,
+        refine="none",
     )
     intrinsics = Intrinsics.nocs_real()
     tpl = template("mug")

@@ -12,11 +12,11 @@ the *partial* observation remove, with the true pose and with the estimated one?
    (``est_pcapose`` also frees a similarity correction).
 3. CD x1e-3 to the true mesh per category: template, DeformNet, each fit.
 
-Measured 2026-12-16 (demo run of 4e69a1f, 40 of its 78 held-out test instances, K=8,
-100 steps, prior 1e-4): template 3.36, DeformNet 3.39 (1.01), gt_pca 1.83 (**0.55**:
-laptop 0.13, bowl 0.33, bottle 0.58, camera 0.55, can 0.89, mug 1.13), est_pca 3.75 (1.12),
-est_pcapose 5.76 (1.71); a free per-vertex fit to the partial view with the true pose:
-1.75. The shape space can nearly halve the error, but only with poses better than ours.
+Measured 2026-12-16 with this script (demo model of b3517d2, 40 of its 78 held-out test
+instances, K=8, 200 fit steps, 100 test steps, prior 1e-4), CD x1e-3 and ratio to the
+template: template 3.36, DeformNet 3.39 (1.01), gt_pca 1.62 (**0.48**: laptop 0.13, bowl
+0.31, bottle 0.58, camera 0.51, can 0.71, mug 0.93), est_pca 3.77 (1.12), est_pcapose 5.32
+(1.58). The shape space halves the error with the true pose, not with ours.
 
 Usage: python scripts/diagnostics/shape_space_fit.py --train RUN/data/train --test RUN/data/test
           --run RUN --offsets /tmp/offsets.npz [--k 8] [--n 40] [--fit-steps 200]

@@ -13,3 +13,12 @@ def test_refine_choices_are_the_estimators():
     parser = verbs.choices["estimate"]
     action = next(a for a in parser._actions if a.dest == "refine")
     assert tuple(action.choices) == tuple(REFINEMENTS)
+
+
+def test_the_default_refinement_is_the_estimators():
+    from catpose.pipeline import DEFAULT_REFINEMENT
+
+    verbs = argparse.ArgumentParser().add_subparsers()
+    add_parser(verbs)
+    action = next(a for a in verbs.choices["estimate"]._actions if a.dest == "refine")
+    assert action.default == DEFAULT_REFINEMENT

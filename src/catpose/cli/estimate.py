@@ -45,9 +45,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--refine",
         choices=REFINE_CHOICES,
-        default="none",
-        help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP) "
-        "or rc (render-and-compare through the model's renderer)",
+        default="icp",
+        help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP; "
+        "the default: the best measured) or rc (render-and-compare through the model's "
+        "renderer)",
     )
     parser.add_argument("--viz", type=Path, help="also write a box overlay PNG")
     parser.set_defaults(run=run)

@@ -191,7 +191,9 @@ def evaluate(
 
         for name in learned:
             if name.startswith("ours["):
-                estimators[name] = PoseEstimator.from_checkpoint(ablation_models[name[5:-1]])
+                estimators[name] = PoseEstimator.from_checkpoint(
+                    ablation_models[name[5:-1]], refine="none"
+                )
                 continue
             refine, renderer = _ESTIMATORS[name]
             estimators[name] = PoseEstimator.from_checkpoint(
