@@ -5,9 +5,10 @@ size: the share of observed points within ``tolerance x diagonal`` of a point th
 mesh shows the camera (precision: the observation is explained), and the share of those
 visible points within the same distance of an observed point (recall: the render does
 not show what is not there). It lies in [0, 1], is 1 when the two clouds coincide and
-0 when no point has a partner. On the demo's held-out test scenes it ranks poses within
-10 deg / 5 cm above the others with ROC AUC 0.88 (the previous ``exp(-rms / 1 cm)`` of the
-Chamfer distance: 0.60, and 0.00 for most instances).
+0 when no point has a partner. On the demo's held-out test scenes it ranks Ours+ICP
+poses within 10 deg / 5 cm above the others with ROC AUC 0.88 (Ours 0.71, the ICP
+baseline 0.94); the previous score, ``exp(-rms / 1 cm)`` of the Chamfer distance, had AUC
+0.60 for Ours+ICP and a value near 0 for most instances.
 """
 
 from __future__ import annotations
