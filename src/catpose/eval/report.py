@@ -44,6 +44,11 @@ def _auc(value) -> str:
     return "–" if value is None or not np.isfinite(value) else f"{value:.2f}"
 
 
+def _ratio(deformed: float, template: float) -> str:
+    ok = np.isfinite(deformed) and np.isfinite(template) and template > 0
+    return f"{deformed / template:.2f}" if ok else "–"
+
+
 def _shape_table(metrics: dict) -> str:
     """Template and deformed CD per category and their mean; ratio = deformed / template
     (the template column is the test instances' variety: how far they are from it)."""
@@ -54,12 +59,13 @@ def _shape_table(metrics: dict) -> str:
             tpl = m["template_CD"].get(category, float("nan"))
             pairs.append((tpl, values["CD"]))
             lines.append(
-                f"| {name} | {category} | {tpl:.2f} | {values['CD']:.2f} | {values['CD'] / tpl:.2f} |"
+                f"| {name} | {category} | {tpl:.2f} | {values['CD']:.2f} | "
+                f"{_ratio(values['CD'], tpl)} |"
             )
         finite = [(t, d) for t, d in pairs if np.isfinite(t) and np.isfinite(d)]
         if finite:
             t, d = np.mean([p[0] for p in finite]), np.mean([p[1] for p in finite])
-            lines.append(f"| {name} | **mean** | {t:.2f} | {d:.2f} | {d / t:.2f} |")
+            lines.append(f"| {name} | **mean** | {t:.2f} | {d:.2f} | {_ratio(d, t)} |")
     return "\n".join(lines)
 
 
