@@ -70,17 +70,18 @@ def test_bad_input_is_named():
         consistency(points, points, 1.0, tolerance=-0.1)
 
 
-def _seen_points(mesh: trimesh.Trimesh, rotation, translation, scale, size=(64, 48)):
+def _seen_points(mesh: trimesh.Trimesh, rotation, translation, scale, offset=0.5, size=(96, 72)):
     """First hits of rays from a pinhole camera at the origin (+z forward) on the posed
-    mesh: what a depth camera sees of it."""
+    mesh: what a depth camera sees of it. ``offset`` places the rays in each pixel (0.5:
+    the centres), so that hypotheses can be sampled on another grid than the observation."""
     posed = mesh.copy()
     matrix = np.eye(4)
     matrix[:3, :3] = scale * rotation
     matrix[:3, 3] = translation
     posed.apply_transform(matrix)
     w, h = size
-    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    f = 80.0
+    u, v = np.meshgrid(np.arange(w) + offset, np.arange(h) + offset)
+    f = 120.0
     directions = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones_like(u)], -1).reshape(-1, 3)
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     origins = np.zeros_like(directions)
@@ -91,7 +92,8 @@ def _seen_points(mesh: trimesh.Trimesh, rotation, translation, scale, size=(64, 
 def test_the_score_ranks_right_poses_above_wrong_ones():
     """An asymmetric camera body observed at its true pose: poses within 2 deg / 3 mm
     score above poses 15-40 deg or 2-5 cm away (ROC AUC >= 0.95), and the truth above
-    every wrong pose."""
+    every wrong pose. Hypotheses are ray cast half a pixel off the observation's grid, so
+    not even the truth reproduces the observed points."""
     mesh = trimesh.load(Path(__file__).parent / "data" / "compact_camera.obj", process=False)
     upright = np.diag([1.0, -1.0, -1.0])
     truth_r = upright @ Rotation.from_euler("y", 35, degrees=True).as_matrix()
@@ -113,9 +115,11 @@ def test_the_score_ranks_right_poses_above_wrong_ones():
         elif not good:  # the other half: only shifted
             degrees = 0.0
         r = truth_r @ Rotation.from_rotvec(np.radians(degrees) * axis).as_matrix()
-        visible = _t(_seen_points(mesh, r, truth_t + shift, scale))
+        visible = _t(_seen_points(mesh, r, truth_t + shift, scale, offset=0.0))
         scores.append(consistency(visible, observed, scale).score)
         right.append(good)
-    truth_score = consistency(observed, observed, scale).score
+    truth_score = consistency(
+        _t(_seen_points(mesh, truth_r, truth_t, scale, offset=0.0)), observed, scale
+    ).score
     assert roc_auc(scores, right) >= 0.95, (scores, right)
     assert truth_score > max(s for s, g in zip(scores, right, strict=True) if not g)

@@ -25,7 +25,10 @@ __all__ = ["Consistency", "DEFAULT_TOLERANCE", "consistency"]
 DEFAULT_TOLERANCE = 0.03
 """Inlier distance as a fraction of the object's bounding-box diagonal (3 % of a 20 cm
 mug is 6 mm: above the sensor noise of the synthetic structured-light depth, below the
-displacement a 10 deg rotation causes at the object's rim)."""
+displacement a 10 deg rotation causes at the object's rim). The crop renderer draws an
+object in at most ``window`` (64) pixels across, so its visible points lie about 1 % of
+the diagonal apart: a right pose's points are within the tolerance of the observation's
+whatever the resolution of either."""
 
 
 class Consistency(NamedTuple):
