@@ -43,7 +43,17 @@ register:
   # In this budget the rendering loss does not train registration (rotations stay at
   # chance after 920 steps) and, mixed in after a template-view warm-up, it made the
   # held-out poses worse; the features are learnt from rendered views of the deformed
-  # template (label-free, catpose.train.template_views) and L_geo, computed on the
-  # held-out crops, picks best.ckpt. Set the weights to 10 / 0.1 for the paper's loss.
+  # template (label-free, catpose.train.template_views). Set the weights to 10 / 0.1 for
+  # the paper's loss.
   loss: {geometric: 0.0, correspondence: 0.0}
   template_views: {weight: 1.0}
+  # Then the renderer carries it (catpose.train.self_training): each round poses every
+  # training crop with the current model + ICP, renders the posed deformed template,
+  # keeps the crops whose render agrees with the observation (consistency >= 0.7) and
+  # trains on them as correspondence targets. Measured from the template-view model of
+  # the demo (b3517d2) on its 78 test instances: Ours 10deg5cm 20.3 -> 39.2, 5deg5cm
+  # 4.6 -> 17.4 after two rounds.
+  self_training: {rounds: 2, epochs: 5, threshold: 0.7, weight: 1.0, lr: 3.0e-4, refine: icp}
+  # best.ckpt: the epoch whose poses render most consistently with the held-out crops
+  # (label-free; L_geo, the paper's choice, preferred the first self-training epoch)
+  select_by: consistency

@@ -44,6 +44,10 @@ def test_mesh_errors_name_the_file(tmp_path):
         load_mesh(empty)
     with pytest.raises(InputError, match="unsupported"):
         load_mesh(tmp_path / "m.stl")
+    flat = tmp_path / "flat.obj"  # 2-component vertices (found by the reader fuzz test)
+    flat.write_text("v 0 0\nv 1 0\nv 0 1\nf 1 2 3\n")
+    with pytest.raises(CorruptFileError, match="flat.obj.*3 coordinates"):
+        load_mesh(flat)
 
 
 def test_depth_png_is_uint16_millimetres(tmp_path):

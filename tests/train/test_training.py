@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
 
 from catpose.cli import main
 from catpose.train import DeformStage, RegisterStage, load_checkpoint, load_config
@@ -21,31 +20,6 @@ from catpose.train.datasets import training_datasets
 from catpose.train.stages import load_deform_net
 
 SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
-
-
-@pytest.fixture(scope="module")
-def crops(tmp_path_factory):
-    root = tmp_path_factory.mktemp("train")
-    spec = root / "spec.yaml"
-    spec.write_text(
-        yaml.safe_dump(
-            {
-                "views": 3,
-                "intrinsics": "150.0,148.0,63.3,47.6,128,96",
-                "sensor": "clean",
-                "distance": [0.6, 0.8],
-                "categories": ["mug", "bowl"],
-            }
-        )
-    )
-    data = root / "d"
-    assert (
-        main(["synth", "--spec", str(spec), "--out", str(data), "--num-scenes", "4", "--quiet"])
-        == 0
-    )
-    # 8 views per instance, the missing ones rendered: complete clouds, as the method needs
-    assert main(["coarse-pc", "--data", str(data), "--views", "8", "--quiet"]) == 0
-    return data
 
 
 def _cli(*args):
@@ -67,28 +41,6 @@ def _strict_json_lines(path):
         raise AssertionError(f"non-standard JSON constant {name}")
 
     return [json.loads(line, parse_constant=refuse) for line in path.read_text().splitlines()]
-
-
-@pytest.fixture(scope="module")
-def smoke_run(crops, tmp_path_factory):
-    run = tmp_path_factory.mktemp("run")
-    assert (
-        main(
-            [
-                "train",
-                "deform",
-                "--config",
-                str(SMOKE),
-                "--data",
-                str(crops),
-                "--out",
-                str(run),
-                "--quiet",
-            ]
-        )
-        == 0
-    )
-    return run
 
 
 def test_smoke_training_of_both_stages(crops, smoke_run):

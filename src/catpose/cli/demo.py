@@ -82,13 +82,14 @@ def _trained(stage_folder: Path, config: Path, overrides: list[str]) -> bool:
     """The stage's last checkpoint has finished every epoch of the recipe."""
     from catpose.errors import CatposeError
     from catpose.train import load_checkpoint, load_config
+    from catpose.train.config import stage_epochs
 
     last = stage_folder / "last.ckpt"
     if not last.is_file():
         return False
     try:
         recipe = load_config(config, overrides)
-        epochs = getattr(recipe, stage_folder.name).optim.epochs
+        epochs = stage_epochs(recipe, stage_folder.name)
         state = load_checkpoint(last, stage_folder.name)
     except CatposeError:
         return False
@@ -155,7 +156,7 @@ def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
             ["train", "register", "--config", str(args.config), "--data", str(train),
              "--out", str(out), "--deform", str(out / "deform" / "last.ckpt"), "--resume",
              *sets, *q],
-            _trained(out / "register", args.config, args.set), 420.0,
+            _trained(out / "register", args.config, args.set), 540.0,
         ),
         DemoStep(
             "evaluate Ours, Ours+ICP and ICP on the test scenes",

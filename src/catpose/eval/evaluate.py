@@ -164,7 +164,8 @@ def evaluate(
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
 
     ``ablation_models`` maps ablation names to run folders trained differently (e.g.
-    ``no-render``, ``softras``); each is evaluated as the method ``ours[<name>]``.
+    ``no-render``, ``softras``, ``template-views``); each is evaluated as the methods
+    ``ours[<name>]`` (the network alone) and ``ours+icp[<name>]``.
     ``dataset_options`` go to :class:`~catpose.data.ObjectCropDataset` (NOCS:
     ``gts_root``, ``models_root``, ``intrinsics``; BOP: ``bop_categories``, ``bop_models``).
 
@@ -181,7 +182,11 @@ def evaluate(
             f"unknown method(s) {', '.join(sorted(unknown))}; choose from {', '.join(METHODS)}"
         )
     ablation_models = dict(ablation_models or {})
-    methods = tuple(methods) + tuple(f"ours[{name}]" for name in ablation_models)
+    # each sibling run as the network alone and refined by ICP (what ``ours`` and
+    # ``ours+icp`` are for the main model)
+    methods = tuple(methods) + tuple(
+        f"{kind}[{name}]" for name in ablation_models for kind in ("ours", "ours+icp")
+    )
     learned = [m for m in methods if m != "icp"]
     estimators = {}
     if learned:
@@ -190,9 +195,10 @@ def evaluate(
         from catpose.pipeline import PoseEstimator
 
         for name in learned:
-            if name.startswith("ours["):
+            if name.endswith("]"):
+                kind, _, sibling = name[:-1].partition("[")
                 estimators[name] = PoseEstimator.from_checkpoint(
-                    ablation_models[name[5:-1]], refine="none"
+                    ablation_models[sibling], refine="icp" if kind == "ours+icp" else "none"
                 )
                 continue
             refine, renderer = _ESTIMATORS[name]

@@ -84,6 +84,11 @@ def _per_category_table(metrics: dict) -> str:
 
 _ABLATION_ROWS = (
     ("ours", "full (Ours-M)"),
+    ("ours+icp", "full (Ours-M) + ICP"),
+    ("ours[template-views]", "template views only (no self-training through the renderer)"),
+    ("ours+icp[template-views]", "template views only + ICP"),
+    ("ours[paper-loss]", "the paper's loss alone (10 L_geo + 0.1 L_wcorr, no template views)"),
+    ("ours+icp[paper-loss]", "the paper's loss alone + ICP"),
     ("ours-nodef", "w/o deformation (DEF)"),
     ("ours[no-render]", "w/o rendering (REN): whole posed mesh in L_geo"),
     ("ours[no-register]", "w/o registration (REG): pose regressed from global features"),
@@ -95,16 +100,23 @@ _ABLATION_ROWS = (
 
 
 def ablation_table(metrics: dict) -> str:
-    """Module ablation and renderer choice (the rows that were evaluated), or ""."""
+    """Module ablation, training and renderer choice (the rows that were evaluated; a
+    sibling run without a row of its own is named by its method key), or "" when no
+    ablation was evaluated."""
+    methods = metrics["methods"]
+    if not any(k == "ours-nodef" or k.endswith("]") for k in methods):
+        return ""
     head = ["variant", "IoU50", "IoU75", "5deg5cm", "10deg5cm", "CD (x1e-3)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for key, label in _ABLATION_ROWS:
-        m = metrics["methods"].get(key)
+    known = dict(_ABLATION_ROWS)
+    rows = [*_ABLATION_ROWS, *((k, k) for k in methods if k.endswith("]") and k not in known)]
+    for key, label in rows:
+        m = methods.get(key)
         if m is None:
             continue
         values = [_fmt(m["mean"][k]) for k in ("IoU50", "IoU75", "5deg5cm", "10deg5cm")]
         lines.append("| " + " | ".join([label, *values, f"{m['mean']['CD']:.2f}"]) + " |")
-    return "\n".join(lines) if len(lines) > 3 else ""
+    return "\n".join(lines)
 
 
 def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays: int = 4) -> dict:

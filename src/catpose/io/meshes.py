@@ -32,8 +32,8 @@ def load_mesh(path: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Tr
 
     Raises:
         MissingFileError: the file does not exist.
-        CorruptFileError: it cannot be parsed, has no faces, has non-finite vertices, or
-            all its faces have zero area.
+        CorruptFileError: it cannot be parsed, has no faces, has vertices that are not
+            3D or not finite, or all its faces have zero area.
     """
     import trimesh
 
@@ -48,6 +48,10 @@ def load_mesh(path: str | os.PathLike, dtype: torch.dtype = torch.float32) -> Tr
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise CorruptFileError(path, "contains no triangles")
     vertices = np.asarray(loaded.vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:  # e.g. an OBJ of 2-component vertices
+        raise CorruptFileError(
+            path, f"vertices must have 3 coordinates, got an array of shape {vertices.shape}"
+        )
     if not np.isfinite(vertices).all():
         raise CorruptFileError(path, "has NaN or infinite vertex coordinates")
     faces = np.asarray(loaded.faces, dtype=np.int64)

@@ -20,6 +20,7 @@ from catpose.errors import ConfigError, CorruptFileError, MissingFileError
 from catpose.losses import DeformLossWeights, RegisterLossWeights
 from catpose.models.deform import DeformNetConfig
 from catpose.models.registration import RegistrationConfig
+from catpose.train.self_training import SelfTrainingConfig
 from catpose.train.template_views import TemplateViewConfig
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "config_to_dict",
     "config_from_dict",
     "save_config",
+    "stage_epochs",
 ]
 
 
@@ -137,6 +139,11 @@ class RegisterStageConfig:
         template_views: Label-free correspondence supervision from rendered views of
             the deformed template (:mod:`catpose.train.template_views`; weight 0 is the
             paper's loss alone).
+        self_training: Rounds after the template-view epochs that train on the real
+            crops through render-verified pseudo-poses (:mod:`catpose.train.self_training`).
+        select_by: What picks ``best.ckpt`` on the held-out crops, label-free: ``geo``
+            (L_geo, the paper's objective) or ``consistency`` (the mean render-consistency
+            score of the network's poses, the score inference reports).
     """
 
     model: RegistrationConfig = field(default_factory=RegistrationConfig)
@@ -146,6 +153,8 @@ class RegisterStageConfig:
     mesh_points: int = 1024
     model_kind: str = "correspondence"
     template_views: TemplateViewConfig = field(default_factory=TemplateViewConfig)
+    self_training: SelfTrainingConfig = field(default_factory=SelfTrainingConfig)
+    select_by: str = "geo"
 
 
 @dataclass
@@ -298,9 +307,34 @@ def _validate(config: TrainConfig) -> TrainConfig:
         raise ConfigError("data.num_points exceeds register.model.observed_points")
     if config.register.mesh_points > config.register.model.mesh_points:
         raise ConfigError("register.mesh_points exceeds register.model.mesh_points")
+    if config.register.select_by not in ("geo", "consistency"):
+        raise ConfigError(
+            f"register.select_by must be geo or consistency, got {config.register.select_by!r}"
+        )
+    self_training = config.register.self_training
+    self_training.validate()
+    if self_training.rounds and not (
+        config.register.model_kind == "correspondence"
+        and config.deform.template == "mesh"
+        and config.register.template_views.weight > 0
+    ):
+        raise ConfigError(
+            "register.self_training.rounds > 0 continues the template-view training: it needs "
+            "register.model_kind=correspondence, deform.template=mesh and "
+            "register.template_views.weight > 0"
+        )
     if not 0 <= config.data.val_fraction < 1:
         raise ConfigError(f"data.val_fraction must be in [0, 1), got {config.data.val_fraction}")
     return config
+
+
+def stage_epochs(config: TrainConfig, stage: str) -> int:
+    """Epochs a stage (``deform`` or ``register``) trains in all: stage 2's own epochs,
+    then its self-training rounds'."""
+    if stage == "deform":
+        return config.deform.optim.epochs
+    st = config.register.self_training
+    return config.register.optim.epochs + st.rounds * st.epochs
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:

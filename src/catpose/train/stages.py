@@ -17,6 +17,7 @@ chosen by the self-supervised validation loss (``val_loss``), not by the labels.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -50,7 +51,15 @@ from catpose.models import (
 )
 from catpose.render.crops import ObjectCropRenderer, crop_renderer_for
 from catpose.shapes import category_info, template
-from catpose.train.config import TrainConfig
+from catpose.train.config import TrainConfig, stage_epochs
+from catpose.train.self_training import (
+    PseudoPoses,
+    load_pseudo_poses,
+    pseudo_label,
+    pseudo_places,
+    round_of_epoch,
+    save_pseudo_poses,
+)
 from catpose.train.template_views import render_template_view
 
 __all__ = [
@@ -155,6 +164,15 @@ class DeformStage:
     @property
     def optim(self):
         return self.config.deform.optim
+
+    @property
+    def epochs(self) -> int:
+        """Epochs of the stage."""
+        return stage_epochs(self.config, "deform")
+
+    def begin_epoch(self, epoch: int, train_data, folder, progress: bool) -> float | None:
+        """Nothing to prepare; the schedule's learning rate."""
+        return None
 
     def check_dataset(self, dataset) -> None:
         """The coarse clouds must exist (``catpose coarse-pc``)."""
@@ -272,10 +290,66 @@ class RegisterStage:
         self.net: nn.Module = build_registration(config).to(device)
         self._renderers: dict[Intrinsics, ObjectCropRenderer] = {}
         self.empty_renders = 0
+        self.pseudo: PseudoPoses | None = None  # the current self-training round's labels
+        self._pseudo_round: int | None = None
 
     @property
     def optim(self):
         return self.config.register.optim
+
+    @property
+    def epochs(self) -> int:
+        """Template-view (or paper-loss) epochs, then the self-training rounds'."""
+        return stage_epochs(self.config, "register")
+
+    def begin_epoch(self, epoch: int, train_data, folder, progress: bool) -> float | None:
+        """Before an epoch: at a self-training round's first epoch (or the first one a
+        resumed run reaches), pseudo-label the training crops with the current network
+        (cached as ``folder/pseudo_round<r>.pt``).
+
+        Returns:
+            The round's constant learning rate, or None outside the rounds (the schedule's).
+        """
+        st = self.config.register.self_training
+        r = round_of_epoch(epoch, self.optim.epochs, st)
+        if r is None:
+            self.pseudo, self._pseudo_round = None, None
+            return None
+        if self._pseudo_round != r:
+            path = Path(folder) / f"pseudo_round{r}.pt"
+            if path.is_file():
+                self.pseudo = load_pseudo_poses(path, len(train_data))
+            else:
+                self.pseudo = self.label_training_crops(
+                    train_data, progress, f"pseudo-poses {r + 1}"
+                )
+                save_pseudo_poses(path, self.pseudo)
+            self._pseudo_round = r
+            if progress:
+                from tqdm import tqdm
+
+                kept = int(self.pseudo.kept(st.threshold).sum())
+                tqdm.write(
+                    f"register self-training round {r + 1}/{st.rounds}: {kept} of "
+                    f"{len(train_data)} crops kept (score >= {st.threshold})"
+                )
+        return st.lr
+
+    def label_training_crops(
+        self, train_data, progress: bool = False, description: str = "pseudo-poses"
+    ) -> PseudoPoses:
+        """Pseudo-poses of ``train_data`` by the current network, as inference makes them
+        (:class:`~catpose.pipeline.PoseEstimator` with ``self_training.refine``)."""
+        from catpose.pipeline import PoseEstimator
+
+        net = _unwrap(self.net)
+        estimator = PoseEstimator(
+            self.deform_net, net, self.config, refine=self.config.register.self_training.refine
+        )
+        try:
+            return pseudo_label(estimator, train_data, progress, description)
+        finally:
+            net.train()
 
     def check_dataset(self, dataset) -> None:
         return None
@@ -393,29 +467,60 @@ class RegisterStage:
         # template views only (no rendering): during the warm-up, or when the recipe
         # gives the paper's terms no weight
         warmup = step < cfg.warmup_steps or weights.geometric == weights.correspondence == 0
-        if warmup:
-            result = self.net(mesh_points, view_points, generator=self._groups(batch, step, 1))
-            fm, fo = result.mesh_features, result.observed_features
-        else:  # one forward for both (DDP allows one per backward)
-            result = self.net(
-                torch.cat([mesh_points, mesh_points]),
-                torch.cat([points, view_points]),
-                generator=self._groups(batch, step) + self._groups(batch, step, 1),
-            )
-            fm, fo = result.mesh_features[b:], result.observed_features[b:]
+        kept = self._kept_rows(batch)
+        # one forward for every block (DDP allows one per backward): [real crops (for the
+        # paper's loss)], template views, [pseudo-labelled real crops]
+        blocks = [] if warmup else [(mesh_points, points, self._groups(batch, step))]
+        blocks.append((mesh_points, view_points, self._groups(batch, step, 1)))
+        if kept:
+            groups = self._groups(batch, step, 2)
+            blocks.append((mesh_points[kept], points[kept], [groups[k] for k in kept]))
+        result = self.net(
+            torch.cat([m for m, _, _ in blocks]),
+            torch.cat([o for _, o, _ in blocks]),
+            generator=[g for _, _, gs in blocks for g in gs],
+        )
+        start = 0 if warmup else b
+        fm = result.mesh_features[start : start + b]
+        fo = result.observed_features[start : start + b]
         l_views = correspondence_contrastive_loss(
             fm, fo, mesh_points, view_places, cfg.radius, cfg.temperature
         )
         l_views = (l_views * ok).sum() / ok.sum().clamp_min(1)
+        extra = {"views": l_views}
+        loss = cfg.weight * l_views
+        if kept:
+            st = self.config.register.self_training
+            rows = torch.tensor([batch["indices"][k] for k in kept])
+            places = pseudo_places(self.pseudo.matrices[rows], points[kept].cpu()).to(self.device)
+            l_pseudo = correspondence_contrastive_loss(
+                result.mesh_features[start + b :],
+                result.observed_features[start + b :],
+                mesh_points[kept],
+                places,
+                cfg.radius,
+                cfg.temperature,
+            ).mean()
+            loss = loss + st.weight * l_pseudo
+            extra.update(pseudo=l_pseudo)
+        if self.pseudo is not None:
+            extra["pseudo_rows"] = torch.tensor(float(len(kept)))
+        extra = {k: float(v.detach()) for k, v in extra.items()}
         if warmup:
-            loss = cfg.weight * l_views
-            return loss, {"loss": float(loss.detach()), "views": float(l_views.detach())}
+            return loss, {"loss": float(loss.detach()), **extra}
         real = _take(result, b)
-        loss, parts = self._paper_loss((deformed, real), batch, step)
+        paper, parts = self._paper_loss((deformed, real), batch, step)
         if not math.isfinite(parts["loss"]):
-            return loss, parts
-        loss = loss + cfg.weight * l_views
-        return loss, {**parts, "loss": float(loss.detach()), "views": float(l_views.detach())}
+            return paper, parts
+        loss = paper + loss
+        return loss, {**parts, "loss": float(loss.detach()), **extra}
+
+    def _kept_rows(self, batch: dict) -> list[int]:
+        """Rows of the batch whose crop has a pseudo-pose at the round's threshold."""
+        if self.pseudo is None:
+            return []
+        kept = self.pseudo.kept(self.config.register.self_training.threshold)
+        return [k for k, j in enumerate(batch["indices"]) if bool(kept[j])]
 
     def _paper_loss(self, forwarded, batch: dict, step: int):
         """``L_pose = 10 L_geo + 0.1 L_wcorr`` of a registration ``(deformed, result)``."""
@@ -462,13 +567,21 @@ class RegisterStage:
 
     @torch.no_grad()
     def validate(self, dataset, max_items: int) -> dict[str, float]:
-        """Label-free ``val_loss`` (L_geo at test-time groups) and pose errors against
-        the held-out ground truth (median rotation / translation error, 5°5cm and
-        10°5cm accuracy, scale error)."""
+        """Label-free ``val_loss`` and pose errors against the held-out ground truth
+        (median rotation / translation error, 5°5cm and 10°5cm accuracy, scale error).
+
+        ``val_loss`` is chosen by ``register.select_by``: ``geo``, L_geo at test-time
+        groups (the paper's objective), or ``consistency``, one minus the mean
+        render-consistency score of the network's poses
+        (:func:`catpose.refine.consistency`, the score inference reports). Both are
+        reported (``geo``, ``consistency``).
+        """
         from catpose.eval.nocs_metrics import rotation_translation_error
+        from catpose.geometry import TriangleMesh
+        from catpose.refine import consistency, visible_points
 
         net = _unwrap(self.net).eval()
-        geo, rot, trans, scale = [], [], [], []
+        geo, scores, rot, trans, scale = [], [], [], [], []
         for index in range(min(len(dataset), max_items)):
             item = dataset[index]
             batch = {
@@ -480,16 +593,28 @@ class RegisterStage:
             if not bool(result.valid[0]):
                 rot.append(180.0)
                 trans.append(math.inf)
+                scores.append(0.0)
                 continue
+            faces = self.templates.get(item["category"])["faces"]
             g = self.geometric(
                 result.similarity[0],
                 deformed[0],
-                self.templates.get(item["category"])["faces"],
+                faces,
                 batch["points"][0].to(self.device),
                 item["intrinsics"],
                 seed=index,
             )
             geo.append(float(g.loss))
+            if faces is not None and self.config.register.render.renderer != "none":
+                similarity = result.similarity[0].to(torch.float64).to(CPU)
+                observed = item["points"].double()
+                visible = visible_points(
+                    self.crop_renderer(item["intrinsics"]),
+                    similarity,
+                    TriangleMesh(deformed[0].double().cpu(), faces),
+                    observed,
+                )
+                scores.append(consistency(visible, observed, float(similarity.scale)).score)
             truth = item["ground_truth"]
             predicted = result.similarity[0].matrix().double().cpu().numpy()
             r, t = rotation_translation_error(
@@ -503,8 +628,13 @@ class RegisterStage:
         if not rot:
             return {}
         rot_a, trans_a = np.array(rot), np.array(trans)
+        mean_geo = float(np.mean(geo)) if geo else math.inf
+        mean_score = float(np.mean(scores)) if scores else 0.0
+        select = self.config.register.select_by
         return {
-            "val_loss": float(np.mean(geo)) if geo else math.inf,
+            "val_loss": mean_geo if select == "geo" or not scores else 1.0 - mean_score,
+            "geo": mean_geo,
+            "consistency": mean_score,
             "rot_median_deg": float(np.median(rot_a)),
             "trans_median_cm": float(np.median(trans_a)),
             "scale_error_median": float(np.median(scale)) if scale else math.inf,

@@ -153,7 +153,17 @@ def train_stage(
             f"{', '.join(starved)}: not trained on (lower data.batch_size or add scenes)",
             stacklevel=2,
         )
-    while epoch < optim.epochs:
+    # a stage may train more epochs than its schedule (stage 2's self-training rounds) and
+    # prepare each (pseudo-labels); a stage without these hooks trains optim.epochs
+    total_epochs = getattr(stage, "epochs", optim.epochs)
+    begin_epoch = getattr(stage, "begin_epoch", None)
+    while epoch < total_epochs:
+        lr = None
+        if begin_epoch is not None:
+            lr = begin_epoch(epoch, train_data, folder, progress and context.is_main)
+        if lr is not None:  # e.g. a self-training round's constant rate
+            for group in optimizer.param_groups:
+                group["lr"] = lr
         batches = epoch_batches(
             categories, config.data.batch_size, config.seed, epoch, context.rank, context.world_size
         )
@@ -168,7 +178,7 @@ def train_stage(
         bar = tqdm(
             total=len(batches),
             initial=step_in_epoch,
-            desc=f"{stage.name} {epoch + 1}/{optim.epochs}",
+            desc=f"{stage.name} {epoch + 1}/{total_epochs}",
             disable=not (progress and context.is_main),
             dynamic_ncols=True,
         )
