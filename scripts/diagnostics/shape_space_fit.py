@@ -18,6 +18,13 @@ template: template 3.36, DeformNet 3.39 (1.01), gt_pca 1.62 (**0.48**: laptop 0.
 0.31, bottle 0.58, camera 0.51, can 0.71, mug 0.93), est_pca 3.77 (1.12), est_pcapose 5.32
 (1.58). The shape space halves the error with the true pose, not with ours.
 
+With the self-trained demo model of 7736163 (same data and training fits; Ours+ICP
+10deg5cm 46.8 -> 54.3): est_pca 3.14 (**0.94**: bowl 0.77, laptop 0.72, bottle 0.84,
+camera 0.88, can 1.41, mug 1.03), est_pcapose 5.35 (1.59); ``est_gated`` (the fit only
+where the pose's consistency score is >= 0.7, DeformNet elsewhere; fitted shares bottle
+0.58, bowl 1.00, camera 0.33, can 0.75, laptop 0.44, mug 0.22) 3.25 (0.97). Better poses
+move the fit towards the true-pose bound; the score gate does not help.
+
 Usage: python scripts/diagnostics/shape_space_fit.py --train RUN/data/train --test RUN/data/test
           --run RUN --offsets /tmp/offsets.npz [--k 8] [--n 40] [--fit-steps 200]
 """
@@ -54,7 +61,8 @@ p.add_argument("--n", type=int, default=40)
 p.add_argument("--fit-steps", type=int, default=200)
 p.add_argument("--steps", type=int, default=100)
 p.add_argument("--prior", type=float, default=1e-4)
-p.add_argument("--modes", default="gt_pca,est_pca,est_pcapose")
+p.add_argument("--modes", default="gt_pca,est_pca,est_pcapose")  # and est_gated
+p.add_argument("--gate", type=float, default=0.7, help="est_gated: least consistency score")
 a = p.parse_args()
 torch.set_num_threads(2)
 T = _Templates("mesh", 0)
@@ -141,6 +149,14 @@ for i in range(min(a.n, len(test))):
     r["template"].append(shape_chamfer(TriangleMesh(tpl["vertices"].double(), tpl["faces"]), true_mesh, 2048, i))  # fmt: skip
     r["deformnet"].append(shape_chamfer(e.mesh, true_mesh, 2048, i))
     for m in modes:
+        if m == "est_gated":  # the fit only where the render-consistency score trusts the pose
+            if e.score >= a.gate:
+                d = fit(e.similarity.inverse().apply(observed).float(), c, False)
+            else:
+                d = e.mesh.vertices.float()
+            r[m].append(shape_chamfer(TriangleMesh(d.double(), tpl["faces"]), true_mesh, 2048, i))
+            r["gate_kept"].append(float(e.score >= a.gate))
+            continue
         pose = Similarity.from_matrix(truth.sRT.double()) if m.startswith("gt") else e.similarity
         d = fit(pose.inverse().apply(observed).float(), c, m.endswith("pose"))
         r[m].append(shape_chamfer(TriangleMesh(d.double(), tpl["faces"]), true_mesh, 2048, i))
@@ -152,5 +168,8 @@ for c in sorted(res):
     rows.append(v)
     print(f"{c:8s} " + " ".join(f"{x:12.2f}" for x in v))
 m = np.mean(rows, 0)
+if "est_gated" in modes:
+    kept = {c: np.mean(res[c]["gate_kept"]) for c in sorted(res)}
+    print("est_gated fitted share: " + ", ".join(f"{c} {v:.2f}" for c, v in kept.items()))
 print("mean     " + " ".join(f"{x:12.2f}" for x in m))
 print("ratio    " + " ".join(f"{x / m[0]:12.2f}" for x in m))
