@@ -1,5 +1,11 @@
-"""Fixtures of the training tests: a tiny generated dataset and a trained stage 1."""
+"""Fixtures of the training tests: a tiny generated dataset, a trained stage 1, the CLI in
+a subprocess, and a copy of a dataset with every pose label scrambled."""
 
+import json
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -55,3 +61,37 @@ def smoke_run(crops, tmp_path_factory):
         == 0
     )
     return run
+
+
+def _run_cli(*args) -> subprocess.CompletedProcess:
+    env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, "-m", "catpose.cli", *map(str, args)],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+
+
+@pytest.fixture(scope="session")
+def run_cli():
+    """``run_cli(*args)``: ``python -m catpose.cli ARGS`` on one thread, output captured."""
+    return _run_cli
+
+
+def _scrambled_copy(data: Path, target: Path) -> Path:
+    shutil.copytree(data, target)
+    for path in target.glob("*_gt.json"):
+        gt = json.loads(path.read_text())
+        for inst in gt["instances"]:
+            inst["sRT"] = [[9.0, 0, 0, 1], [0, 9.0, 0, 2], [0, 0, 9.0, 3], [0, 0, 0, 1]]
+            inst["size"], inst["scale"], inst["handle_visible"] = [5.0, 5.0, 5.0], 9.0, False
+        path.write_text(json.dumps(gt))
+    return target
+
+
+@pytest.fixture(scope="session")
+def scrambled_copy():
+    """``scrambled_copy(data, target)``: a copy of a crop folder whose every pose label
+    (sRT, size, scale, handle visibility) is replaced by nonsense."""
+    return _scrambled_copy

@@ -7,10 +7,6 @@ pseudo-poses: no label is read) and straight vs resumed at a round's start.
 """
 
 import json
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -43,16 +39,6 @@ SELF_TRAINING = [
     "register.self_training.epochs=1",
     "register.self_training.threshold=0.0",
 ]
-
-
-def _cli(*args):
-    env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "catpose.cli", *map(str, args)],
-        env=env,
-        capture_output=True,
-        text=True,
-    )
 
 
 def _sets(overrides):
@@ -102,11 +88,9 @@ def test_the_stage_trains_the_warmup_epochs_then_every_round():
     ],
 )
 def test_bad_self_training_values_name_the_key(override, message):
-    with pytest.raises(ConfigError, match=rf"register\.self_training\.{message[:10]}"):
-        load_config(SMOKE, [*SELF_TRAINING, override])
     with pytest.raises(ConfigError) as info:
         load_config(SMOKE, [*SELF_TRAINING, override])
-    assert message in str(info.value)
+    assert f"register.self_training.{message}" in str(info.value)
 
 
 def test_self_training_without_template_views_is_refused():
@@ -191,28 +175,17 @@ def test_pseudo_term_pulls_the_features_of_real_crops_to_their_pseudo_places(cro
     assert np.mean(history[-5:]) < 0.8 * np.mean(history[:5]), history
 
 
-def _scrambled_copy(crops, target):
-    shutil.copytree(crops, target)
-    for path in target.glob("*_gt.json"):
-        gt = json.loads(path.read_text())
-        for inst in gt["instances"]:
-            inst["sRT"] = [[9.0, 0, 0, 1], [0, 9.0, 0, 2], [0, 0, 9.0, 3], [0, 0, 0, 1]]
-            inst["size"], inst["scale"], inst["handle_visible"] = [5.0, 5.0, 5.0], 9.0, False
-        path.write_text(json.dumps(gt))
-    return target
-
-
 def test_self_training_reads_no_pose_label_and_resumes_at_a_round_exactly(
-    crops, smoke_run, tmp_path
+    crops, smoke_run, tmp_path, run_cli, scrambled_copy
 ):
     """Clean vs scrambled labels: identical pseudo-poses and weights. A run stopped
     before its round and resumed with it equals the straight run."""
     deform = smoke_run / "deform" / "last.ckpt"
     common = ["train", "register", "--config", SMOKE, "--quiet", "--deform", deform,
               "--set", "data.val_fraction=0", *_sets(SELF_TRAINING)]  # fmt: skip
-    scrambled = _scrambled_copy(crops, tmp_path / "scrambled_data")
+    scrambled = scrambled_copy(crops, tmp_path / "scrambled_data")
     for name, data in (("clean", crops), ("scrambled", scrambled)):
-        result = _cli(*common, "--data", data, "--out", tmp_path / name)
+        result = run_cli(*common, "--data", data, "--out", tmp_path / name)
         assert result.returncode == 0, result.stderr
     runs = [tmp_path / n / "register" for n in ("clean", "scrambled")]
     pseudo = [load_pseudo_poses(r / "pseudo_round0.pt", len(training_datasets(
@@ -224,10 +197,10 @@ def test_self_training_reads_no_pose_label_and_resumes_at_a_round_exactly(
     a, b = (load_checkpoint(r / "last.ckpt")["model"] for r in runs)
     assert all(torch.equal(a[k], b[k]) for k in a)
     # stopped after the warm-up epochs, resumed with the round
-    first = _cli(*common, "--data", crops, "--out", tmp_path / "resumed",
+    first = run_cli(*common, "--data", crops, "--out", tmp_path / "resumed",
                  "--set", "register.self_training.rounds=0")  # fmt: skip
     assert first.returncode == 0, first.stderr
-    resumed = _cli(*common, "--data", crops, "--out", tmp_path / "resumed", "--resume")
+    resumed = run_cli(*common, "--data", crops, "--out", tmp_path / "resumed", "--resume")
     assert resumed.returncode == 0, resumed.stderr
     c = load_checkpoint(tmp_path / "resumed" / "register" / "last.ckpt")["model"]
     assert all(torch.equal(a[k], c[k]) for k in a)

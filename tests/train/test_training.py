@@ -3,7 +3,6 @@ SIGKILL is exact, 2-process DDP equals one process, and no pose label is read.""
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -22,16 +21,6 @@ from catpose.train.stages import load_deform_net
 SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
 
 
-def _cli(*args):
-    env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "catpose.cli", *map(str, args)],
-        env=env,
-        capture_output=True,
-        text=True,
-    )
-
-
 def _weights(path):
     return load_checkpoint(path)["model"]
 
@@ -43,7 +32,7 @@ def _strict_json_lines(path):
     return [json.loads(line, parse_constant=refuse) for line in path.read_text().splitlines()]
 
 
-def test_smoke_training_of_both_stages(crops, smoke_run):
+def test_smoke_training_of_both_stages(crops, smoke_run, run_cli):
     run = smoke_run
     code = main(
         ["train", "register", "--config", str(SMOKE), "--data", str(crops), "--out", str(run),
@@ -63,7 +52,7 @@ def test_smoke_training_of_both_stages(crops, smoke_run):
         assert load_checkpoint(folder / "last.ckpt", stage)["progress"]["epoch"] == 2
     val = [r for r in _strict_json_lines(run / "deform" / "log.jsonl") if r["kind"] == "val"][-1]
     assert val["cd_x1e3"] > 0 and val["template_cd_x1e3"] > 0
-    bad = _cli("train", "register", "--config", SMOKE, "--data", crops, "--out", run,
+    bad = run_cli("train", "register", "--config", SMOKE, "--data", crops, "--out", run,
                "--deform", run / "register" / "last.ckpt")  # fmt: skip
     assert (
         bad.returncode == 2 and "expected 'deform'" in bad.stderr and "Traceback" not in bad.stderr
@@ -171,10 +160,10 @@ def test_template_views_train_features_that_generalise_to_new_views(crops, smoke
     )
 
 
-def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(crops, tmp_path):
+def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(crops, tmp_path, run_cli):
     args = ["train", "deform", "--config", SMOKE, "--data", crops, "--quiet",
             "--set", "deform.optim.max_steps_per_epoch=8"]  # fmt: skip
-    straight = _cli(*args, "--out", tmp_path / "a")
+    straight = run_cli(*args, "--out", tmp_path / "a")
     assert straight.returncode == 0, straight.stderr
     env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(
@@ -196,16 +185,18 @@ def test_resume_after_sigkill_mid_epoch_reaches_the_same_weights(crops, tmp_path
     assert process.wait() == -signal.SIGKILL  # killed, not finished
     killed_at = load_checkpoint(last)["progress"]
     assert killed_at["epoch"] == 0 and 0 < killed_at["step_in_epoch"] < 8  # mid-epoch
-    resumed = _cli(*args, "--out", tmp_path / "b", "--resume")
+    resumed = run_cli(*args, "--out", tmp_path / "b", "--resume")
     assert resumed.returncode == 0, resumed.stderr
     a, b = _weights(tmp_path / "a" / "deform" / "last.ckpt"), _weights(last)
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_two_process_gloo_ddp_matches_one_process_with_the_same_global_batch(crops, tmp_path):
+def test_two_process_gloo_ddp_matches_one_process_with_the_same_global_batch(
+    crops, tmp_path, run_cli
+):
     common = ["train", "deform", "--config", str(SMOKE), "--data", str(crops), "--quiet",
               "--set", "data.batch_size=2", "--set", "data.val_fraction=0"]  # fmt: skip
-    single = _cli(*common, "--out", tmp_path / "one")
+    single = run_cli(*common, "--out", tmp_path / "one")
     assert single.returncode == 0, single.stderr
     env = {**os.environ, "CATPOSE_THREADS": "1", "OMP_NUM_THREADS": "1"}
     ddp = subprocess.run(
@@ -214,7 +205,7 @@ def test_two_process_gloo_ddp_matches_one_process_with_the_same_global_batch(cro
         env=env, capture_output=True, text=True,
     )  # fmt: skip
     assert ddp.returncode == 0, ddp.stderr[-3000:]
-    other = _cli(*common, "--out", tmp_path / "other", "--set", "seed=1")
+    other = run_cli(*common, "--out", tmp_path / "other", "--set", "seed=1")
     assert other.returncode == 0, other.stderr
     nets = [
         load_deform_net(load_checkpoint(tmp_path / n / "deform" / "last.ckpt"))[0]
@@ -241,30 +232,23 @@ def test_two_process_gloo_ddp_matches_one_process_with_the_same_global_batch(cro
     assert same_batch < 0.05 * other_seed, (same_batch, other_seed)
 
 
-def test_training_reads_no_pose_label(crops, tmp_path):
+def test_training_reads_no_pose_label(crops, tmp_path, run_cli, scrambled_copy):
     """Scrambling every pose label of the training folder changes nothing."""
-    scrambled = tmp_path / "scrambled"
-    shutil.copytree(crops, scrambled)
-    for path in scrambled.glob("*_gt.json"):
-        gt = json.loads(path.read_text())
-        for inst in gt["instances"]:
-            inst["sRT"] = [[9.0, 0, 0, 1], [0, 9.0, 0, 2], [0, 0, 9.0, 3], [0, 0, 0, 1]]
-            inst["size"], inst["scale"], inst["handle_visible"] = [5.0, 5.0, 5.0], 9.0, False
-        path.write_text(json.dumps(gt))
+    scrambled = scrambled_copy(crops, tmp_path / "scrambled")
     common = ["train", "deform", "--config", SMOKE, "--quiet", "--set", "data.val_fraction=0"]
     for name, data in (("clean", crops), ("scrambled", scrambled)):
-        result = _cli(*common, "--data", data, "--out", tmp_path / name)
+        result = run_cli(*common, "--data", data, "--out", tmp_path / name)
         assert result.returncode == 0, result.stderr
     a = _weights(tmp_path / "clean" / "deform" / "last.ckpt")
     b = _weights(tmp_path / "scrambled" / "deform" / "last.ckpt")
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_resume_with_networks_of_another_size_is_a_clear_error(crops, tmp_path):
-    first = _cli("train", "deform", "--config", SMOKE, "--data", crops, "--out", tmp_path, "--quiet",
+def test_resume_with_networks_of_another_size_is_a_clear_error(crops, tmp_path, run_cli):
+    first = run_cli("train", "deform", "--config", SMOKE, "--data", crops, "--out", tmp_path, "--quiet",
                  "--set", "deform.optim.epochs=1", "--set", "deform.optim.max_steps_per_epoch=1")  # fmt: skip
     assert first.returncode == 0, first.stderr
-    other = _cli("train", "deform", "--config", SMOKE, "--data", crops, "--out", tmp_path, "--quiet",
+    other = run_cli("train", "deform", "--config", SMOKE, "--data", crops, "--out", tmp_path, "--quiet",
                  "--resume", "--set", "deform.model.head=[16]")  # fmt: skip
     assert (
         other.returncode == 2
