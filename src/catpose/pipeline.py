@@ -19,7 +19,7 @@ import torch
 from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
-from catpose.refine import consistency, refine_with_icp, render_and_compare, visible_points
+from catpose.refine import ICP_PASSES, consistency, refine_with_icp, render_and_compare, visible_points
 from catpose.shapes import category_info, template
 
 __all__ = [
@@ -237,8 +237,9 @@ class PoseEstimator:
             similarity = self.registration_net(mesh_points, points)[0].to(torch.float64)
         visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         if self.refine == "icp":
-            similarity = refine_with_icp(similarity, visible, observed.double())
-            visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
+            for _ in range(ICP_PASSES):  # what the camera sees changes with the pose
+                similarity = refine_with_icp(similarity, visible, observed.double())
+                visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         elif self.refine == "rc":
             with torch.enable_grad():
                 refined = render_and_compare(

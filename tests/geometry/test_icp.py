@@ -93,3 +93,22 @@ def test_icp_bad_input():
         icp(torch.randn(10, 3), torch.randn(10, 3), overlap=0.0)
     with pytest.raises(InputError, match="max_distance"):
         icp(torch.randn(10, 3), torch.randn(10, 3) + 100.0, max_distance=0.01)
+
+
+def test_icp_with_its_defaults_converges_from_12deg_3cm_on_a_partial_view(model_points):
+    """The iteration cap must not end a slowly converging scaled ICP: with its defaults
+    it reaches the perturbation (the oracle) and says it converged."""
+    axis = torch.tensor([0.3, 1.0, 0.2], dtype=torch.float64)
+    truth = Similarity(
+        torch.tensor(0.9, dtype=torch.float64),
+        axis_angle_to_matrix(axis / axis.norm() * math.radians(12)),
+        torch.tensor([0.0, 0.03, 0.0], dtype=torch.float64),
+    )
+    v, f = _shape()
+    observed = truth.apply(sample_surface(v, f, 3000, torch.Generator().manual_seed(3)))
+    partial = observed[observed[:, 2] < observed[:, 2].median()]
+    result = icp_detailed(model_points, partial, estimate_scale=True)
+    angle = math.degrees(float(geodesic_angle(result.similarity.rotation, truth.rotation)))
+    assert result.converged
+    assert angle < 1.0
+    assert float((result.similarity.translation - truth.translation).norm()) < 0.002

@@ -14,6 +14,7 @@ import torch
 
 from catpose.errors import DegenerateInputError
 from catpose.geometry import Similarity, TriangleMesh, icp, sample_surface
+from catpose.geometry.icp import DEFAULT_MAX_ITERATIONS
 
 __all__ = ["UPRIGHT", "initial_pose", "icp_baseline"]
 
@@ -36,7 +37,7 @@ def icp_baseline(
     template: TriangleMesh,
     observed_points: torch.Tensor,
     samples: int = 2048,
-    iterations: int = 50,
+    iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0,
 ) -> Similarity:
     """Scaled ICP of the category template to ``(N, 3)`` observed points (camera frame).

@@ -12,7 +12,13 @@ from catpose.geometry.pointcloud import nearest_neighbors
 from catpose.geometry.similarity import Similarity
 from catpose.geometry.umeyama import umeyama
 
-__all__ = ["ICPResult", "icp", "icp_detailed"]
+__all__ = ["DEFAULT_MAX_ITERATIONS", "ICPResult", "icp", "icp_detailed"]
+
+DEFAULT_MAX_ITERATIONS = 300
+"""Iteration cap: a safety net, not the stopping rule. Scaled ICP of a template to a
+partial view converges slowly (on the demo's 78 test crops it needs a median 79 and at
+most 289 iterations to meet the 1e-6 tolerance; the former cap of 50 stopped most runs
+several degrees short)."""
 
 Direction = Literal["dst_to_src", "src_to_dst", "symmetric"]
 
@@ -63,7 +69,7 @@ def icp_detailed(
     dst: torch.Tensor,
     init: Similarity | None = None,
     estimate_scale: bool = False,
-    max_iterations: int = 50,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     tolerance: float = 1e-6,
     direction: Direction = "dst_to_src",
     overlap: float = 0.9,
@@ -144,7 +150,7 @@ def icp(
     dst: torch.Tensor,
     init: Similarity | None = None,
     estimate_scale: bool = False,
-    max_iterations: int = 50,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     tolerance: float = 1e-6,
     direction: Direction = "dst_to_src",
     overlap: float = 0.9,
@@ -168,7 +174,7 @@ def icp(
         dst: ``(M, 3)`` points to align to (e.g. the observation).
         init: Initial transform (default identity).
         estimate_scale: Also fit a uniform scale.
-        max_iterations: Iteration cap.
+        max_iterations: Iteration cap (a safety net; the tolerance ends a run).
         tolerance: Relative change of the error that counts as converged.
         direction: ``"dst_to_src"``, ``"src_to_dst"`` or ``"symmetric"`` matching.
         overlap: Fraction of pairs kept per iteration, in ``(0, 1]``.

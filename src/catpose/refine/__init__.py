@@ -10,13 +10,14 @@ evaluation).
 """
 
 from catpose.refine.consistency import DEFAULT_TOLERANCE, Consistency, consistency
-from catpose.refine.icp import refine_with_icp
+from catpose.refine.icp import ICP_PASSES, refine_with_icp
 from catpose.refine.render_compare import RefineResult, render_and_compare
 from catpose.refine.visibility import visible_points
 
 __all__ = [
     "Consistency",
     "DEFAULT_TOLERANCE",
+    "ICP_PASSES",
     "RefineResult",
     "consistency",
     "refine_with_icp",
