@@ -19,13 +19,20 @@ import torch
 from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
-from catpose.refine import ICP_PASSES, consistency, refine_with_icp, render_and_compare, visible_points
+from catpose.refine import (
+    ICP_PASSES,
+    consistency,
+    refine_with_icp,
+    render_and_compare,
+    visible_points,
+)
 from catpose.shapes import category_info, template
 
 __all__ = [
     "REFINEMENTS",
     "DEFAULT_REFINEMENT",
     "MIN_OBSERVED_POINTS",
+    "FrameEstimate",
     "PoseResult",
     "PoseEstimator",
     "box_pose",
@@ -93,6 +100,20 @@ class PoseResult:
             "scale": float(self.similarity.scale),
             "score": self.score,
         }
+
+
+@dataclass(frozen=True)
+class FrameEstimate:
+    """Every instance of one frame (:meth:`PoseEstimator.estimate_frame`).
+
+    Attributes:
+        poses: Instance id -> its :class:`PoseResult`, ascending ids.
+        failures: Instance id -> why it has no pose (too few points, no well-posed
+            registration); the other instances are unaffected.
+    """
+
+    poses: dict[int, PoseResult]
+    failures: dict[int, str]
 
 
 class PoseEstimator:
@@ -282,3 +303,42 @@ class PoseEstimator:
             raise InputError("depth has NaN, infinite or negative values (0 marks missing data)")
         observed = backproject(depth.double(), intrinsics, mask)
         return self.estimate_points(observed, intrinsics, category, seed)
+
+    def estimate_frame(
+        self,
+        depth: torch.Tensor,
+        instance_mask: torch.Tensor,
+        intrinsics: Intrinsics,
+        categories: dict[int, str],
+        seed: int = 0,
+    ) -> FrameEstimate:
+        """Estimate every listed instance of one frame, each with its own category.
+
+        Args:
+            depth: ``(H, W)`` z-depth in metres (0 = no data).
+            instance_mask: ``(H, W)`` integer instance ids (NOCS masks: 255 background).
+            intrinsics: The camera.
+            categories: Instance id -> category (e.g. from
+                :func:`catpose.instances.assign_categories`); ids not listed are ignored.
+            seed: Seed of instance ``i`` is ``seed + i``.
+
+        Raises:
+            InputError: mismatched shapes, bad depth, an unknown category, a listed id
+                absent from the mask. An instance that cannot be registered is reported
+                in :attr:`FrameEstimate.failures` instead.
+        """
+        instance_mask = torch.as_tensor(instance_mask)
+        present = {int(i) for i in torch.unique(instance_mask)}
+        absent = sorted(set(categories) - present)
+        if absent:
+            raise InputError(f"instance id(s) {absent} are not in the mask")
+        names = {i: category_info(c).name for i, c in categories.items()}
+        poses, failures = {}, {}
+        for instance in sorted(names):
+            try:
+                poses[instance] = self.estimate(
+                    depth, instance_mask == instance, intrinsics, names[instance], seed + instance
+                )
+            except DegenerateInputError as exc:
+                failures[instance] = str(exc)
+        return FrameEstimate(poses, failures)

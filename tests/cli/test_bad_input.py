@@ -160,12 +160,21 @@ def _wrong_size_depth(folder):
         write_depth_exr(exr, np.full((10, 10), 0.8, np.float32))
 
 
-def _estimate(f, depth="depth", mask="mask", model=None, category="mug", camera=CAMERA, out=None):
+def _estimate(
+    f, depth="depth", mask="mask", model=None, category="mug", camera=CAMERA, out=None, extra=()
+):
     return [
         "estimate", "--depth", str(f[depth]), "--mask", str(f[mask]), f"--intrinsics={camera}",
-        "--category", category, "--model", str(model or f["root"] / "run"),
-        "--out", str(out or f["root"] / "out" / "result.json"),
+        *(["--category", category] if category else []), "--model", str(model or f["root"] / "run"),
+        "--out", str(out or f["root"] / "out" / "result.json"), *extra,
     ]  # fmt: skip
+
+
+def _meta(f, text):
+    """A meta file for the one-instance mask (instance 1)."""
+    path = f["root"] / f"meta_{abs(hash(text))}.txt"
+    path.write_text(text)
+    return ["--meta", str(path)]
 
 
 def _synth(f, spec="spec_ok.yaml", n="1", out=None, workers="1"):
@@ -205,6 +214,15 @@ CASES = {
     "camera garbage": (lambda f: _estimate(f, camera="a,b,c,d"), "values must be numbers"),
     "camera negative focal": (lambda f: _estimate(f, camera="-30,30,15.5,11.5"), "fx and fy must be positive"),
     "unknown category": (lambda f: _estimate(f, category="teapot"), "teapot"),
+    # --- estimate: which category each instance is (all checked before the model loads)
+    "meta id not in the mask": (lambda f: _estimate(f, category=None, extra=_meta(f, "1 6 mug\n5 2 bowl\n")), "instance id(s) 5 not in the mask (it holds 1)"),
+    "meta class id not a number": (lambda f: _estimate(f, category=None, extra=_meta(f, "1 mug m\n")), "line 1: ids must be integers"),
+    "meta missing": (lambda f: _estimate(f, category=None, extra=["--meta", str(f["root"] / "nometa.txt")]), "nometa.txt: no such file"),
+    "meta and category": (lambda f: _estimate(f, extra=_meta(f, "1 6 m\n")), "exactly one of --category, --meta or --categories (got --category and --meta)"),
+    "no category source": (lambda f: _estimate(f, category=None), "give exactly one of --category, --meta or --categories"),
+    "categories unknown name": (lambda f: _estimate(f, category=None, extra=["--categories", "1=teapot"]), "unknown category 'teapot'"),
+    "categories id not a number": (lambda f: _estimate(f, category=None, extra=["--categories", "x=mug"]), "instance id 'x' is not a number"),
+    "categories id not in the mask": (lambda f: _estimate(f, category=None, extra=["--categories", "1=mug,2=bowl"]), "instance id(s) 2 not in the mask"),
     # --- estimate: models
     "run folder empty": (lambda f: _estimate(f), "last.ckpt: no such file"),
     "run folder missing": (lambda f: _estimate(f, model=f["root"] / "norun"), "no such file"),

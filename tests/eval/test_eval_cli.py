@@ -174,3 +174,56 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
     report = (out / "report.md").read_text()
     assert "## Ablations" in report and "w/o rendering" in report and "w/o deformation" in report
     assert "w/o registration" in report and "Ours-P" in report
+
+
+def test_export_nocs_writes_the_reference_layout_per_method_and_frame(trained, tmp_path):
+    """Every frame of every method as a pickle of plain numpy arrays; the ground truth in
+    it is the frame's gt.json and mask (read here independently), scale in the RTs."""
+    import pickle
+
+    data, run = trained
+    export = tmp_path / "nocs"
+    assert main(["eval", "--data", str(data), "--model", str(run), "--out", str(tmp_path / "r"),
+                 "--methods", "ours,icp", "--export-nocs", str(export), "--quiet"]) == 0  # fmt: skip
+    from catpose.io.nocs import read_frame_depth
+
+    def estimated(frame):  # the instances evaluation keeps: >= 32 masked pixels with depth
+        mask = np.asarray(Image.open(data / f"{frame}_mask.png"))
+        depth = read_frame_depth(data, frame)
+        instances = json.loads((data / f"{frame}_gt.json").read_text())["instances"]
+        return [t for t in instances if ((mask == t["instance_id"]) & (depth > 0)).sum() >= 32]
+
+    frames = sorted(p.name.replace("_gt.json", "") for p in data.glob("*_gt.json"))
+    frames = [f for f in frames if estimated(f)]  # a frame with nothing to estimate: no file
+    assert sorted(p.name for p in export.iterdir()) == ["icp", "ours"]
+    nocs_ids = {"bottle": 1, "bowl": 2, "camera": 3, "can": 4, "laptop": 5, "mug": 6}
+    for method in ("icp", "ours"):
+        assert sorted(p.name for p in (export / method).iterdir()) == [
+            f"results_{f}.pkl" for f in frames
+        ]
+        for frame in frames:
+            with open(export / method / f"results_{frame}.pkl", "rb") as handle:
+                r = pickle.load(handle)
+            assert all(isinstance(v, np.ndarray) for v in r.values())
+            truth = estimated(frame)
+            mask = np.asarray(Image.open(data / f"{frame}_mask.png"))
+            n = len(truth)
+            shapes = {"gt_class_ids": (n,), "gt_bboxes": (n, 4), "gt_RTs": (n, 4, 4),
+                      "gt_scales": (n, 3), "gt_handle_visibility": (n,)}  # fmt: skip
+            m = len(r["pred_class_ids"])
+            shapes.update({"pred_class_ids": (m,), "pred_bboxes": (m, 4), "pred_scores": (m,),
+                           "pred_RTs": (m, 4, 4), "pred_scales": (m, 3)})  # fmt: skip
+            assert {k: v.shape for k, v in r.items()} == shapes
+            assert m == n  # one estimate per instance (none failed on this data)
+            for k, t in enumerate(truth):
+                assert r["gt_class_ids"][k] == nocs_ids[t["category"]]
+                np.testing.assert_allclose(r["gt_RTs"][k], t["sRT"], atol=1e-6)
+                np.testing.assert_allclose(
+                    r["gt_scales"][k], np.array(t["size"]) / t["scale"], rtol=1e-5
+                )
+                rows, cols = np.nonzero(mask == t["instance_id"])
+                box = [rows.min(), cols.min(), rows.max() + 1, cols.max() + 1]
+                assert r["gt_bboxes"][k].tolist() == box
+                assert r["pred_bboxes"][k].tolist() == box
+            assert (r["pred_RTs"][:, 3] == [0, 0, 0, 1]).all()
+            assert np.all((r["pred_scores"] >= 0) & (r["pred_scores"] <= 1))

@@ -130,3 +130,32 @@ def test_matching_takes_truths_by_score_and_ap_curves_summarize():
     assert cam["10deg5cm"] == pytest.approx(100.0)
     assert cam["5deg5cm"] == pytest.approx(50.0)  # one of two truths within 5 degrees
     assert summary["mean"]["5deg5cm"] == pytest.approx(50.0)
+
+
+def test_legacy_pose_ap_leaves_out_what_iou_did_not_match_as_the_reference_does():
+    """Hand-worked: A exact on truth 1 (score 0.8), B in an image with no truth (0.9), C
+    20 deg off truth 2 (0.7), truth 3 has no prediction. Correct mode ranks B, A, C over
+    3 truths: precision 1/2 at recall 1/3 -> AP 16.7 at 10 deg 5 cm. The reference code
+    keeps only IoU-matched pairs (A, C; truths 1, 2): precision 1 at recall 1/2 -> 50."""
+    from catpose.eval.nocs_metrics import Detection, GroundTruthBox, ap_curves
+
+    def srt(x, degrees=0.0):
+        m = np.eye(4)
+        c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+        m[:3, :3] = 0.3 * np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        m[:3, 3] = [x, 0.0, 1.0]
+        return m
+
+    size = np.array([0.6, 0.3, 0.7])
+    truths = [GroundTruthBox("f", "laptop", srt(-0.5), size),
+              GroundTruthBox("f", "laptop", srt(0.0), size),
+              GroundTruthBox("f", "laptop", srt(0.5), size)]  # fmt: skip
+    preds = [Detection("f", "laptop", srt(-0.5), size, 0.8),
+             Detection("g", "laptop", srt(0.0), size, 0.9),
+             Detection("f", "laptop", srt(0.0, 20.0), size, 0.7)]  # fmt: skip
+    correct = ap_curves(preds, truths, "correct").pose["laptop"]
+    legacy = ap_curves(preds, truths, "legacy").pose["laptop"]
+    assert correct[(10.0, 5.0)] == pytest.approx(100 / 6)
+    assert legacy[(10.0, 5.0)] == pytest.approx(50.0)
+    # at 30 deg C is right too: legacy 100 (both kept pairs), correct (1/2 + 2/3)/3
+    assert ap_curves(preds, truths, "legacy").rotation["laptop"][30] == pytest.approx(100.0)

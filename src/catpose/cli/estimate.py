@@ -35,10 +35,25 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         default="nocs-real",
         help="nocs-real, nocs-camera or fx,fy,cx,cy[,width,height]",
     )
-    parser.add_argument(
+    which = parser.add_argument_group(
+        "categories (exactly one)",
+        "which category each instance of --mask is; instances of no category are skipped "
+        "and named on stderr",
+    )
+    which.add_argument(
         "--category",
-        required=True,
-        help="category of the instances (bottle, bowl, camera, can, laptop, mug)",
+        help="one category for every instance (bottle, bowl, camera, can, laptop, mug)",
+    )
+    which.add_argument(
+        "--meta",
+        type=Path,
+        help="NOCS meta file (FRAME_meta.txt: 'instance_id class_id model' per line, class "
+        "ids 1 bottle, 2 bowl, 3 camera, 4 can, 5 laptop, 6 mug; other ids are skipped)",
+    )
+    which.add_argument(
+        "--categories",
+        metavar="ID=CATEGORY,...",
+        help="instance id -> category, e.g. 1=mug,2=laptop (unlisted instances are skipped)",
     )
     parser.add_argument("--model", type=Path, required=True, help="training run folder (RUN)")
     parser.add_argument("--out", type=Path, required=True, help="result JSON")
@@ -50,12 +65,37 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "the default: the best measured) or rc (render-and-compare through the model's "
         "renderer)",
     )
-    parser.add_argument("--viz", type=Path, help="also write a box overlay PNG")
+    parser.add_argument(
+        "--mesh-dir",
+        type=Path,
+        help="also write each instance's deformed mesh (normalised object frame; the JSON's "
+        "sRT places it in the camera) as DIR/<out stem>_inst<ID>.obj",
+    )
+    parser.add_argument(
+        "--mesh-format", choices=("obj", "ply"), default="obj", help="format of --mesh-dir"
+    )
+    parser.add_argument(
+        "--viz",
+        type=Path,
+        help="also write an overlay PNG at the image's resolution: colour-mapped depth, each "
+        "instance's rendered mesh (tint and contour), its box, category and score",
+    )
     parser.set_defaults(run=run)
+
+
+def _assignment(args: argparse.Namespace, ids: list[int]):
+    """Category of each mask instance from --category, --meta or --categories."""
+    from catpose.instances import assign_categories, parse_category_map
+    from catpose.io.nocs import read_nocs_meta
+
+    meta = read_nocs_meta(args.meta) if args.meta is not None else None
+    mapping = parse_category_map(args.categories) if args.categories is not None else None
+    return assign_categories(ids, args.category, meta, mapping, meta_source=args.meta or "meta")
 
 
 def run(args: argparse.Namespace) -> int:
     import json
+    import sys
 
     import numpy as np
     import torch
@@ -67,10 +107,8 @@ def run(args: argparse.Namespace) -> int:
     from catpose.io.depth import read_depth_image
     from catpose.io.nocs import read_nocs_mask
     from catpose.pipeline import MIN_OBSERVED_POINTS, PoseEstimator
-    from catpose.shapes import category_info
 
     # Every input is checked before the model is loaded: a bad file fails in a second.
-    info = category_info(args.category)
     depth = read_depth_image(args.depth)
     mask = read_nocs_mask(args.mask)
     text = args.intrinsics.strip()
@@ -85,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
     ids = [int(i) for i in np.unique(mask) if i not in (0, 255)]  # both mean background
     if not ids:
         raise InputError(f"{args.mask}: no instance in the mask (only 0/255 background)")
-    for instance in ids:
+    assignment = _assignment(args, ids)
+    for instance in assignment.categories:
         count = int(((mask == instance) & (depth > 0)).sum())
         if count < MIN_OBSERVED_POINTS:
             raise DegenerateInputError(
@@ -93,28 +132,62 @@ def run(args: argparse.Namespace) -> int:
                 f"{MIN_OBSERVED_POINTS} are needed to register the template"
             )
     ensure_directory(args.out.parent)
+    if args.mesh_dir is not None:
+        ensure_directory(args.mesh_dir)
+    if assignment.skipped:
+        print(f"note: {assignment.skipped_line()}", file=sys.stderr)
     backend.init()
     estimator = PoseEstimator.from_checkpoint(args.model, refine=args.refine)
-    results, boxes = [], []
-    for instance in ids:
-        result = estimator.estimate(
-            torch.from_numpy(depth), torch.from_numpy(mask == instance), intrinsics, info.name
-        )
-        results.append({"instance_id": instance, **result.to_dict()})
-        srt, extents = result.box()
-        boxes.append((srt, extents, (0, 220, 0)))
+    frame = estimator.estimate_frame(
+        torch.from_numpy(depth), torch.from_numpy(mask.astype(np.int64)), intrinsics,
+        assignment.categories,
+    )  # fmt: skip
+    results = []
+    for instance, category in assignment.categories.items():
+        if instance in frame.failures:
+            results.append(
+                {"instance_id": instance, "category": category, "error": frame.failures[instance]}
+            )
+            continue
+        result = frame.poses[instance]
+        entry = {"instance_id": instance, **result.to_dict()}
+        if args.mesh_dir is not None:
+            from catpose.io.meshes import save_mesh
+
+            mesh_path = args.mesh_dir / f"{args.out.stem}_inst{instance}.{args.mesh_format}"
+            save_mesh(mesh_path, result.mesh)
+            entry["mesh"] = str(mesh_path)
+        results.append(entry)
     from dataclasses import asdict
 
     atomic_write_text(
         args.out,
-        json.dumps({"intrinsics": asdict(intrinsics), "instances": results}, indent=1) + "\n",
-    )
+        json.dumps(
+            {"intrinsics": asdict(intrinsics), "refine": args.refine, "instances": results,
+             "skipped": {str(i): why for i, why in assignment.skipped.items()}},
+            indent=1,
+        ) + "\n",
+    )  # fmt: skip
     if args.viz is not None:
-        from catpose.eval.plots import draw_boxes
+        from catpose.viz import CATEGORY_COLOURS, OverlayInstance, draw_estimates
 
-        draw_boxes(depth, boxes, intrinsics, args.viz)
+        drawn = []
+        for instance, result in frame.poses.items():
+            srt, extents = result.box()
+            drawn.append(
+                OverlayInstance(
+                    result.similarity, result.mesh, srt, extents,
+                    f"{instance}: {result.category} {result.score:.2f}",
+                    CATEGORY_COLOURS[result.category],
+                )
+            )  # fmt: skip
+        draw_estimates(depth, drawn, intrinsics, args.viz)
     for r in results:
+        if "error" in r:
+            print(f"instance {r['instance_id']} ({r['category']}): no pose: {r['error']}")
+            continue
         print(
-            f"instance {r['instance_id']}: scale {r['scale']:.3f} m, size {np.round(r['size'], 3).tolist()} m, score {r['score']:.2f}"
+            f"instance {r['instance_id']} ({r['category']}): scale {r['scale']:.3f} m, "
+            f"size {np.round(r['size'], 3).tolist()} m, score {r['score']:.2f}"
         )
     return 0

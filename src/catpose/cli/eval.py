@@ -61,6 +61,12 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "with --set deform.template=points), mitsuba-interior, "
         "mitsuba-projective, softras)",
     )  # fmt: skip
+    parser.add_argument(
+        "--export-nocs", type=Path, metavar="DIR",
+        help="also write DIR/<method>/results_<frame>.pkl per method and frame in the layout of "
+        "the NOCS / object-deformnet evaluate.py (gt_RTs, gt_scales, pred_RTs, pred_scales, "
+        "pred_scores, ... as numpy arrays); their compute_mAP reproduces --iou-mode legacy",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -102,6 +108,10 @@ def run(args: argparse.Namespace) -> int:
         options["bop_models"] = args.bop_models
     if args.cage_strength < 0:
         raise InputError("--cage-strength must be >= 0")
+    if args.export_nocs is not None:  # fail now, not after the evaluation
+        from catpose.io.atomic import ensure_directory
+
+        ensure_directory(args.export_nocs)
     ablations: dict = {}
     if args.ablations:
         if args.model is None:
@@ -120,5 +130,10 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))
+    if args.export_nocs is not None:
+        from catpose.eval.nocs_export import export_nocs_results
+
+        written = export_nocs_results(evaluation, args.export_nocs)
+        print(f"NOCS results: {len(written)} pickles under {args.export_nocs}")
     print(f"report: {args.out / 'report.md'}")
     return 0

@@ -109,7 +109,8 @@ class ObjectCropDataset(torch.utils.data.Dataset):
     Items are dicts: ``points`` (N, 3) float32 camera frame, ``category``, ``class_id``,
     ``template_vertices`` / ``template_faces``, ``coarse`` ((M, 3) float32 object-frame
     coarse cloud from ``root/coarse/<model>.ply``, or None when ``coarse-pc`` has not
-    run), ``intrinsics``, ``frame``, ``instance_id`` and ``ground_truth``.
+    run), ``intrinsics``, ``frame``, ``instance_id``, ``bbox`` ((4,) int64 ``[y1, x1, y2,
+    x2]`` of the instance mask, end exclusive, as NOCS ``gt_bboxes``) and ``ground_truth``.
 
     NOCS meta rows with class id 0 (distractors) and instances absent from the mask are
     left out, as in the NOCS evaluation. The ground-truth pickles hold no instance ids;
@@ -419,6 +420,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             "intrinsics": item.intrinsics,
             "frame": item.name if item.folder == self.root else f"{item.folder.name}/{item.name}",
             "instance_id": item.instance_id,
+            "bbox": torch.from_numpy(instance_bbox(mask.numpy())),
             "ground_truth": item.truth() if self.ground_truth else _Guard(),
         }
 

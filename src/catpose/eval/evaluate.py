@@ -219,8 +219,10 @@ def evaluate(
         category, frame = item["category"], item["frame"]
         truth_sim = Similarity.from_matrix(truth.sRT)
         box_size = (truth.size / truth_sim.scale).numpy()
+        points = item["points"].double()
+        bbox = item["bbox"].numpy()
         evaluation.truths.append(
-            GroundTruthBox(frame, category, truth.sRT.numpy(), box_size, truth.handle_visible)
+            GroundTruthBox(frame, category, truth.sRT.numpy(), box_size, truth.handle_visible, bbox)
         )
         evaluation.frames.setdefault(frame, {"intrinsics": item["intrinsics"], "instances": []})
         if truth.mesh not in meshes:
@@ -229,7 +231,6 @@ def evaluate(
         model_points = sample_surface(
             true_mesh.vertices.double(), true_mesh.faces, 512, torch.Generator().manual_seed(index)
         ).numpy()
-        points = item["points"].double()
         base = template(category)
         if protocol == "instance":
             base = _perturbed_instance(true_mesh, truth.mesh, cage_strength)
@@ -254,7 +255,7 @@ def evaluate(
                 continue
             result.seconds.append(time.perf_counter() - start)
             srt, extents = box_pose(pose, mesh)
-            result.detections.append(Detection(frame, category, srt, extents, score))
+            result.detections.append(Detection(frame, category, srt, extents, score, bbox))
             degrees, cm = rotation_translation_error(
                 srt, truth.sRT.numpy(), category, truth.handle_visible
             )

@@ -8,7 +8,8 @@
   their axis-aligned extents; symmetric instances take the best of 20 rotations of the
   first pose about its own y axis. ``mode="correct"`` takes the extents per axis;
   ``mode="legacy"`` reproduces the widely copied reference code, whose min/max run over
-  the wrong axis of its 3x8 corner array (its numbers then depend on translation).
+  the wrong axis of its 3x8 corner array (its numbers then depend on translation), and
+  then also counts pose AP as that code does (only the pairs matched at IoU 0.1).
 - Matching (:func:`match_predictions`), VOC all-point AP (:func:`voc_ap`), AP curves
   over IoU 0-100 %, rotation 0-60° and translation 0-10 cm (:func:`ap_curves`) and the
   published summary IoU25/50/75, 5°2cm, 5°5cm, 10°2cm, 10°5cm per category and as the
@@ -177,6 +178,8 @@ class Detection:
         srt: 4x4 object -> camera.
         size: Box extents in the object frame (before the sRT's scale).
         score: Confidence (higher first).
+        bbox: Optional 2D box ``[y1, x1, y2, x2]`` (pixels, end exclusive) of the instance
+            mask it was estimated from; only exported (:mod:`catpose.eval.nocs_export`).
     """
 
     image: str
@@ -184,6 +187,7 @@ class Detection:
     srt: np.ndarray
     size: np.ndarray
     score: float = 1.0
+    bbox: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -195,6 +199,7 @@ class GroundTruthBox:
     srt: np.ndarray
     size: np.ndarray
     handle_visible: bool = True
+    bbox: np.ndarray | None = None
 
 
 def iou_matrix(
@@ -299,6 +304,46 @@ class APCurves:
 _POSE_PAIRS = ((5.0, 2.0), (5.0, 5.0), (10.0, 2.0), (10.0, 5.0))
 
 
+def _reference_pose_ap(
+    preds: list[Detection], truths: list[GroundTruthBox], pose_match, category: str
+):
+    """Pose AP as the reference ``compute_mAP`` (``use_matches_for_pose=True``) counts it:
+    only the pairs matched at IoU 0.1 enter, unmatched predictions and truths are left
+    out; at each threshold pair every kept prediction (by score) takes the unclaimed kept
+    truth of its image with the smallest degrees + centimetres that is within both.
+
+    Returns:
+        ``ap(max_degrees, max_cm) -> AP (percent)``.
+    """
+    kept = [i for i, j, _ in pose_match if j >= 0]  # score order
+    kept_truths = sorted({j for _, j, _ in pose_match if j >= 0})
+    options = {}
+    for i in kept:
+        errors = [
+            (rotation_translation_error(
+                preds[i].srt, truths[j].srt, category, truths[j].handle_visible
+            ), j)
+            for j in kept_truths if truths[j].image == preds[i].image
+        ]  # fmt: skip
+        options[i] = sorted(errors, key=lambda e: e[0][0] + e[0][1])
+
+    def ap(max_deg: float, max_cm: float) -> float:
+        claimed: set[int] = set()
+        hits = []
+        for i in kept:
+            hit = next(
+                (j for (deg, cm), j in options[i]
+                 if j not in claimed and deg <= max_deg and cm <= max_cm),
+                None,
+            )  # fmt: skip
+            if hit is not None:
+                claimed.add(hit)
+            hits.append(hit is not None)
+        return 100 * voc_ap(np.array(hits, dtype=bool), len(kept_truths))
+
+    return ap
+
+
 def ap_curves(
     predictions: list[Detection], truths: list[GroundTruthBox], mode: str = "correct"
 ) -> APCurves:
@@ -306,7 +351,9 @@ def ap_curves(
 
     IoU AP matches at each IoU threshold. Pose AP matches once at IoU 0.1; a matched
     prediction is a true positive when its errors are within the thresholds, every
-    other prediction a false positive.
+    other prediction a false positive. ``mode="legacy"`` counts pose AP as the reference
+    code does instead (:func:`_reference_pose_ap`: misses and false positives at IoU 0.1
+    are left out of the pose AP altogether).
     """
     curves = APCurves()
     for category in [c for c in CATEGORIES if any(t.category == c for t in truths)]:
@@ -325,6 +372,12 @@ def ap_curves(
             ]
         )
         pose_match = match_predictions(preds, gts, POSE_MATCH_IOU, ious=ious)
+        if mode == "legacy":
+            ap = _reference_pose_ap(preds, gts, pose_match, category)
+            curves.rotation[category] = np.array([ap(d, np.inf) for d in DEGREE_THRESHOLDS])
+            curves.translation[category] = np.array([ap(np.inf, c) for c in CM_THRESHOLDS])
+            curves.pose[category] = {pair: ap(*pair) for pair in _POSE_PAIRS}
+            continue
         errors = np.full((len(preds), 2), np.inf)
         for i, j, _ in pose_match:
             if j >= 0:
