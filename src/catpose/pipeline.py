@@ -21,9 +21,11 @@ from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
     ICP_PASSES,
+    TURNS,
     consistency,
     refine_with_icp,
     render_and_compare,
+    select_hypothesis,
     visible_points,
 )
 from catpose.shapes import category_info, template
@@ -38,14 +40,18 @@ __all__ = [
     "box_pose",
 ]
 
-REFINEMENTS = ("none", "icp", "rc")
-"""Refinements after registration: none, ICP on the rendered visible points (Ours+ICP),
-render-and-compare with the estimator's renderer (both in :mod:`catpose.refine`)."""
+REFINEMENTS = ("none", "icp", "select", "rc")
+"""Refinements after registration (all in :mod:`catpose.refine`): none, ICP on the
+rendered visible points (Ours+ICP), render-verified selection among ICP runs from the
+network's pose and its turns about the object's up axis (Ours+select), and gradient
+render-and-compare with the estimator's renderer."""
 
-DEFAULT_REFINEMENT = "icp"
-"""The measured best: on the demo's held-out test scenes Ours+ICP beats Ours on every
-metric (IoU50 70.7 vs 52.3, 5deg5cm 36.2 vs 4.6; the 165-instance 640x480 tabletop set:
-65.6 vs 48.5, 26.5 vs 6.5); render-and-compare does not improve its start yet."""
+DEFAULT_REFINEMENT = "select"
+"""The measured best: on the demo's 78 held-out test instances (mAP %, model of the demo
+at 313db12) Ours+select beats Ours+ICP at IoU50 82.2 vs 77.2, IoU75 41.1 vs 39.6, 5deg5cm
+43.7 vs 43.1 and 10deg5cm 63.7 vs 55.5 (cameras 65.1 vs 11.1), for 0.38 instead of
+0.21 s per object; the turns it tries were chosen on the training crops (cameras 30 ->
+67 %, mugs 58 -> 63 % of instances within 10deg5cm, laptops worse: none)."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
@@ -256,17 +262,28 @@ class PoseEstimator:
             similarity = result.similarity[0].to(torch.float64)
         else:  # the direct-regression ablation
             similarity = self.registration_net(mesh_points, points)[0].to(torch.float64)
-        visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
-        if self.refine == "icp":
+
+        def icp_from(start: Similarity) -> tuple[Similarity, torch.Tensor]:
+            pose, seen = start, self.visible_points(start, mesh, observed.double(), intrinsics)
             for _ in range(ICP_PASSES):  # what the camera sees changes with the pose
-                similarity = refine_with_icp(similarity, visible, observed.double())
-                visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
+                pose = refine_with_icp(pose, seen, observed.double())
+                seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
+            return pose, seen
+
+        if self.refine == "icp":
+            similarity, visible = icp_from(similarity)
+        elif self.refine == "select":
+            chosen = select_hypothesis(
+                similarity, observed.double(), icp_from, TURNS.get(info.name, ())
+            )
+            similarity, visible = chosen.similarity, chosen.visible
         elif self.refine == "rc":
             with torch.enable_grad():
                 refined = render_and_compare(
                     similarity, mesh, observed, self._crop_renderer(intrinsics), seed=seed
                 )
             similarity = refined.similarity
+        if self.refine in ("none", "rc"):
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         score = consistency(visible, observed.double(), float(similarity.scale)).score
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 __all__ = ["REFINE_CHOICES", "add_parser", "run"]
 
-REFINE_CHOICES = ("none", "icp", "rc")
+REFINE_CHOICES = ("none", "icp", "select", "rc")
 """``--refine``: :data:`catpose.pipeline.REFINEMENTS`, spelt out so that ``--help`` and bad
 arguments need no torch import (a test keeps the two equal)."""
 
@@ -60,10 +60,11 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--refine",
         choices=REFINE_CHOICES,
-        default="icp",
-        help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP; "
-        "the default: the best measured) or rc (render-and-compare through the model's "
-        "renderer)",
+        default="select",
+        help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP), "
+        "select (the default, the best measured: ICP from the network's pose and from its "
+        "turns about the object's up axis for mugs and cameras, the most render-consistent "
+        "kept) or rc (gradient render-and-compare through the model's renderer)",
     )
     parser.add_argument(
         "--mesh-dir",

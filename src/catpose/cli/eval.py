@@ -24,7 +24,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, help="report folder")
     parser.add_argument(
-        "--methods", default="ours,ours+icp,icp", help="comma-separated: ours, ours+icp, icp"
+        "--methods",
+        default="ours,ours+icp,icp",
+        help="comma-separated: icp, ours, ours+icp, ours+select, ours+rc, ours+rc-interior, "
+        "ours+rc-softras, ours-nodef",
     )
     parser.add_argument(
         "--iou-mode", choices=("correct", "legacy"), default="correct", help="3D IoU convention"

@@ -2,6 +2,8 @@
 
 Methods: ``icp`` (the traditional baseline, no model), ``ours`` (DeformNet +
 RegistrationNet), ``ours+icp`` (ours refined by ICP on the rendered visible points),
+``ours+select`` (ICP from ours and from its turns about the object's up axis, the most
+render-consistent kept: :func:`catpose.refine.select_hypothesis`),
 ``ours+rc`` (test-time render-and-compare with the silhouette-correct Mitsuba renderer),
 ``ours+rc-interior`` (Mitsuba, interior gradients only) and ``ours+rc-softras`` (the
 soft rasterizer): the last three show whether silhouette-correct gradients matter at
@@ -70,6 +72,7 @@ METHODS = (
     "icp",
     "ours",
     "ours+icp",
+    "ours+select",
     "ours+rc",
     "ours+rc-interior",
     "ours+rc-softras",
@@ -80,6 +83,7 @@ _ESTIMATORS = {
     "ours": ("none", None),
     "ours-nodef": ("none", None),
     "ours+icp": ("icp", None),
+    "ours+select": ("select", None),
     "ours+rc": ("rc", "mitsuba"),
     "ours+rc-interior": ("rc", "mitsuba-interior"),
     "ours+rc-softras": ("rc", "softras"),

@@ -3,6 +3,8 @@ observation (used by :class:`catpose.pipeline.PoseEstimator` and, through it, by
 evaluation).
 
 - :func:`refine_with_icp` (``refine="icp"``): scaled ICP of the posed mesh's visible points.
+- :func:`select_hypothesis` (``refine="select"``): ICP from the network's pose and its
+  turns about the object's up axis, the most render-consistent kept.
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
   differentiable renderer.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
@@ -10,6 +12,7 @@ evaluation).
 """
 
 from catpose.refine.consistency import DEFAULT_TOLERANCE, Consistency, consistency
+from catpose.refine.hypotheses import TURNS, Selection, select_hypothesis, turned
 from catpose.refine.icp import ICP_PASSES, refine_with_icp
 from catpose.refine.render_compare import RefineResult, render_and_compare
 from catpose.refine.visibility import visible_points
@@ -19,8 +22,12 @@ __all__ = [
     "DEFAULT_TOLERANCE",
     "ICP_PASSES",
     "RefineResult",
+    "Selection",
+    "TURNS",
     "consistency",
     "refine_with_icp",
     "render_and_compare",
+    "select_hypothesis",
+    "turned",
     "visible_points",
 ]

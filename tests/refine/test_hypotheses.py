@@ -1,0 +1,94 @@
+"""Hypothesis selection: from a pose turned the wrong way round, ICP alone stays on the
+wrong side; ICP from the turns, kept by render consistency, finds the true pose (the
+oracle: the pose the observation was ray cast from, by trimesh)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from trimesh.ray.ray_triangle import RayMeshIntersector
+
+from catpose import backend
+from catpose.eval.baselines import UPRIGHT
+from catpose.geometry import Intrinsics, Similarity, TriangleMesh, geodesic_angle
+from catpose.refine import ICP_PASSES, refine_with_icp, select_hypothesis, turned, visible_points
+from catpose.render.crops import crop_renderer_for
+from catpose.shapes import template
+
+CAMERA = Intrinsics(150.0, 148.0, 63.5, 47.5, 128, 96)
+
+
+def _ray_cast(mesh: TriangleMesh, pose: Similarity) -> torch.Tensor:
+    """Camera-frame points where pixel-centre rays first hit the posed mesh."""
+    posed = trimesh.Trimesh(pose.apply(mesh.vertices.double()).numpy(), mesh.faces.numpy(),
+                            process=False)  # fmt: skip
+    u, v = np.meshgrid(np.arange(CAMERA.width), np.arange(CAMERA.height))
+    rays = np.stack([(u - CAMERA.cx) / CAMERA.fx, (v - CAMERA.cy) / CAMERA.fy,
+                     np.ones(u.shape)], -1).reshape(-1, 3)  # fmt: skip
+    hits, ray_ids, _ = RayMeshIntersector(posed).intersects_location(
+        np.zeros_like(rays), rays, multiple_hits=False
+    )
+    assert len(ray_ids) > 300
+    return torch.tensor(hits)
+
+
+@pytest.fixture(scope="module")
+def case():
+    backend.init()
+    mug = template("mug")
+    mesh = TriangleMesh(mug.vertices.double(), mug.faces)
+    # seen from the side, handle (+x) pointing right, a little from above
+    tilt = torch.tensor(
+        trimesh.transformations.rotation_matrix(math.radians(25), [1, 0, 0])[:3, :3]
+    )
+    truth = Similarity(
+        torch.tensor(0.15, dtype=torch.float64),
+        tilt @ UPRIGHT @ turned(Similarity.identity((), torch.float64), 15.0).rotation,
+        torch.tensor([0.01, 0.0, 0.55], dtype=torch.float64),
+    )
+    observed = _ray_cast(mesh, truth)
+    crops = crop_renderer_for("mitsuba", CAMERA, spp=1, window=64)
+
+    def icp_from(start):
+        pose, seen = start, visible_points(crops, start, mesh, observed)
+        for _ in range(ICP_PASSES):
+            pose = refine_with_icp(pose, seen, observed)
+            seen = visible_points(crops, pose, mesh, observed)
+        return pose, seen
+
+    return mesh, truth, observed, icp_from
+
+
+def _degrees(a: Similarity, b: Similarity) -> float:
+    return math.degrees(float(geodesic_angle(a.rotation, b.rotation)))
+
+
+def test_turned_rotates_about_the_object_up_axis():
+    pose = Similarity(torch.tensor(2.0, dtype=torch.float64), UPRIGHT.clone(),
+                      torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64))  # fmt: skip
+    turn = turned(pose, 90.0)
+    # the object's +x goes where its -z went (right-handed turn about +y), +y stays
+    x, y, z = torch.eye(3, dtype=torch.float64)
+    assert torch.allclose(turn.apply(x[None]), pose.apply(-z[None]), atol=1e-12)
+    assert torch.allclose(turn.apply(y[None]), pose.apply(y[None]), atol=1e-12)
+    assert _degrees(turned(pose, 180.0), pose) == pytest.approx(180.0, abs=1e-6)
+
+
+def test_selection_recovers_the_handle_side_icp_alone_does_not(case):
+    mesh, truth, observed, icp_from = case
+    wrong = turned(truth, 180.0)  # handle on the other side
+    alone, _ = icp_from(wrong)
+    assert _degrees(alone, truth) > 90.0  # ICP stays on the wrong side
+    chosen = select_hypothesis(wrong, observed, icp_from, (90.0, 180.0, 270.0))
+    assert chosen.turn == 180.0
+    assert _degrees(chosen.similarity, truth) < 5.0
+    assert chosen.score == max(chosen.scores.values()) and chosen.scores[180.0] > chosen.scores[0.0]
+
+
+def test_selection_keeps_a_right_pose(case):
+    mesh, truth, observed, icp_from = case
+    chosen = select_hypothesis(truth, observed, icp_from, (90.0, 180.0, 270.0))
+    assert chosen.turn == 0.0 and _degrees(chosen.similarity, truth) < 5.0
+    assert select_hypothesis(truth, observed, icp_from).scores.keys() == {0.0}
