@@ -17,8 +17,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "estimate",
         help="estimate pose, metric size and shape of every instance in a depth image",
         description=(
-            "Back-project the depth inside each instance of --mask, deform and register the "
-            "category template with a trained model, and write the poses as JSON."
+            "Back-project the depth inside each instance of --mask, deform and register its "
+            "category's template with a trained model, and write the poses as JSON. Give the "
+            "categories with exactly one of --category, --meta or --categories."
         ),
     )
     parser.add_argument(
