@@ -108,6 +108,22 @@ class PoseResult:
         }
 
 
+def _checked_images(depth, mask, intrinsics: Intrinsics) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(depth, mask)`` as tensors, checked once per frame: the camera's size, equal
+    shapes, finite non-negative depth.
+
+    Raises:
+        InputError: any of the three fails.
+    """
+    depth, mask = torch.as_tensor(depth), torch.as_tensor(mask)
+    intrinsics.check_image(depth, "depth")
+    if mask.shape != depth.shape:
+        raise InputError(f"mask has shape {tuple(mask.shape)}, depth {tuple(depth.shape)}")
+    if not torch.isfinite(depth).all() or bool((depth < 0).any()):
+        raise InputError("depth has NaN, infinite or negative values (0 marks missing data)")
+    return depth, mask
+
+
 @dataclass(frozen=True)
 class FrameEstimate:
     """Every instance of one frame (:meth:`PoseEstimator.estimate_frame`).
@@ -270,13 +286,14 @@ class PoseEstimator:
                 seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
             return pose, seen
 
+        score = None
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
         elif self.refine == "select":
             chosen = select_hypothesis(
                 similarity, observed.double(), icp_from, TURNS.get(info.name, ())
             )
-            similarity, visible = chosen.similarity, chosen.visible
+            similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
         elif self.refine == "rc":
             with torch.enable_grad():
                 refined = render_and_compare(
@@ -285,7 +302,8 @@ class PoseEstimator:
             similarity = refined.similarity
         if self.refine in ("none", "rc"):
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
-        score = consistency(visible, observed.double(), float(similarity.scale)).score
+        if score is None:  # selection scored its pick already
+            score = consistency(visible, observed.double(), float(similarity.scale)).score
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
             similarity, float(similarity.scale) * extents, mesh, score, info.name, visible
@@ -311,14 +329,8 @@ class PoseEstimator:
             InputError: mismatched shapes, bad depth values, unknown category.
             DegenerateInputError: too few valid points, or no well-posed registration.
         """
-        depth = torch.as_tensor(depth)
-        mask = torch.as_tensor(mask).bool()
-        intrinsics.check_image(depth, "depth")
-        if mask.shape != depth.shape:
-            raise InputError(f"mask has shape {tuple(mask.shape)}, depth {tuple(depth.shape)}")
-        if not torch.isfinite(depth).all() or bool((depth < 0).any()):
-            raise InputError("depth has NaN, infinite or negative values (0 marks missing data)")
-        observed = backproject(depth.double(), intrinsics, mask)
+        depth, mask = _checked_images(depth, mask, intrinsics)
+        observed = backproject(depth.double(), intrinsics, mask.bool())
         return self.estimate_points(observed, intrinsics, category, seed)
 
     def estimate_frame(
@@ -344,7 +356,8 @@ class PoseEstimator:
                 absent from the mask. An instance that cannot be registered is reported
                 in :attr:`FrameEstimate.failures` instead.
         """
-        instance_mask = torch.as_tensor(instance_mask)
+        depth, instance_mask = _checked_images(depth, instance_mask, intrinsics)
+        depth = depth.double()
         present = {int(i) for i in torch.unique(instance_mask)}
         absent = sorted(set(categories) - present)
         if absent:
@@ -352,9 +365,10 @@ class PoseEstimator:
         names = {i: category_info(c).name for i, c in categories.items()}
         poses, failures = {}, {}
         for instance in sorted(names):
+            observed = backproject(depth, intrinsics, instance_mask == instance)
             try:
-                poses[instance] = self.estimate(
-                    depth, instance_mask == instance, intrinsics, names[instance], seed + instance
+                poses[instance] = self.estimate_points(
+                    observed, intrinsics, names[instance], seed + instance
                 )
             except DegenerateInputError as exc:
                 failures[instance] = str(exc)

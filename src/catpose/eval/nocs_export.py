@@ -84,14 +84,17 @@ def export_nocs_results(evaluation, folder: str | os.PathLike) -> list[Path]:
         The written paths.
     """
     folder = Path(folder)
-    images = list(dict.fromkeys(t.image for t in evaluation.truths))
-    truths = {image: [t for t in evaluation.truths if t.image == image] for image in images}
+    truths: dict[str, list[GroundTruthBox]] = {}
+    for truth in evaluation.truths:
+        truths.setdefault(truth.image, []).append(truth)
     written = []
     for method, result in evaluation.methods.items():
         target = ensure_directory(folder / _image_name(method))
-        for image in images:
-            detections = [d for d in result.detections if d.image == image]
-            data = nocs_result(truths[image], detections)
+        detections: dict[str, list[Detection]] = {}
+        for detection in result.detections:
+            detections.setdefault(detection.image, []).append(detection)
+        for image in truths:
+            data = nocs_result(truths[image], detections.get(image, []))
             path = target / f"results_{_image_name(image)}.pkl"
             written.append(atomic_write_bytes(path, pickle.dumps(data, protocol=4)))
     return written
