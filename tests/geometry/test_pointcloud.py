@@ -112,3 +112,42 @@ def test_bad_arguments_raise():
         chamfer_distance(torch.randn(5, 3), torch.zeros(0, 3))
     with pytest.raises(InputError, match="shape"):
         knn(torch.randn(5, 2), torch.randn(5, 2))
+
+
+@pytest.mark.parametrize("k", [1, 8])
+def test_knn_kdtree_path_matches_brute_force_above_its_threshold(k, monkeypatch):
+    """Large CPU clouds search a KD-tree; neighbours, distances and gradients must be
+    those of the pairwise distances (the brute-force oracle, in float64)."""
+    import catpose.geometry.pointcloud as pointcloud
+
+    gen = torch.Generator().manual_seed(11)
+    q = torch.rand(3, 900, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    r = torch.rand(3, 700, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert 900 * 700 >= pointcloud.KDTREE_MIN_PAIRS  # the default takes the KD-tree
+    calls = []
+    original = pointcloud._kdtree_indices
+    monkeypatch.setattr(pointcloud, "_kdtree_indices", lambda *a: calls.append(1) or original(*a))
+    got = knn(q, r, k=k)
+    assert calls, "the KD-tree path was not taken"
+    d2 = _brute_d2(q.detach(), r.detach())
+    expected = d2.sort(-1)
+    np.testing.assert_array_equal(got.indices.numpy(), expected.indices[..., :k].numpy())
+    np.testing.assert_allclose(
+        got.distances.detach().numpy(), expected.values[..., :k].numpy(), atol=1e-12
+    )
+    got.distances.sum().backward()
+    q2, r2 = q.detach().clone().requires_grad_(), r.detach().clone().requires_grad_()
+    _brute_d2(q2, r2).sort(-1).values[..., :k].sum().backward()
+    np.testing.assert_allclose(q.grad.numpy(), q2.grad.numpy(), atol=1e-12)
+    np.testing.assert_allclose(r.grad.numpy(), r2.grad.numpy(), atol=1e-12)
+
+
+def test_chamfer_on_large_clouds_matches_brute_force(monkeypatch):
+    """The stage-1 sizes (1024 surface points vs a 4096-point coarse cloud, float32):
+    the KD-tree path gives the Chamfer distance of the pairwise distances."""
+    gen = torch.Generator().manual_seed(12)
+    a = torch.rand(2, 1024, 3, generator=gen)
+    b = torch.rand(2, 4096, 3, generator=gen)
+    d2 = _brute_d2(a.double(), b.double())
+    expected = d2.min(-1).values.mean(-1) + d2.min(-2).values.mean(-1)
+    np.testing.assert_allclose(chamfer_distance(a, b).numpy(), expected.numpy(), rtol=1e-5)

@@ -62,3 +62,27 @@ def test_ms_ablation_drops_the_cross_attention():
     assert len(ablated.enhance) == 0 and len(DeformNet(SMALL).enhance) == 5
     vertices, observed = _inputs(1)
     assert ablated(vertices, observed).shape == vertices.shape
+
+
+def test_a_shared_template_is_encoded_once_with_the_same_offsets_and_gradients():
+    """A batch of one category repeats its template: DeformNet encodes it once. Outputs
+    and every parameter's gradient must equal those of encoding every row on its own
+    (rows run one at a time, where nothing is shared), float64."""
+    torch.manual_seed(5)
+    net = DeformNet(SMALL).double()
+    vertices, observed = _inputs(3, seed=6)
+    vertices, observed = vertices.double(), observed.double()
+    target = torch.randn(vertices.shape, generator=torch.Generator().manual_seed(7)).double()
+    shared = net(vertices, observed)
+    grads = torch.autograd.grad((shared * target).sum(), list(net.parameters()))
+    rows = torch.cat([net(vertices[i : i + 1], observed[i : i + 1]) for i in range(3)])
+    oracle = torch.autograd.grad((rows * target).sum(), list(net.parameters()))
+    assert torch.allclose(shared, rows, atol=1e-12)
+    for got, expected in zip(grads, oracle, strict=True):
+        assert torch.allclose(got, expected, rtol=1e-9, atol=1e-12)
+    # rows with different templates are not shared: each row still gets its own offsets
+    other = vertices.clone()
+    other[1] = other[1] * 1.1
+    mixed = net(other, observed)
+    assert torch.allclose(mixed[1:2], net(other[1:2], observed[1:2]), atol=1e-12)
+    assert torch.allclose(mixed[0:1], rows[0:1], atol=1e-12)

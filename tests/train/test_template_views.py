@@ -18,6 +18,7 @@ from catpose.train.template_views import (
     render_template_view,
     sample_view_pose,
     visible_points,
+    visible_points_posed,
 )
 
 CAMERA = Intrinsics.parse("150.0,148.0,63.3,47.6,128,96")
@@ -55,6 +56,37 @@ def test_visible_points_are_the_first_hits_trimesh_finds():
     )  # fmt: skip
     any_hit = RayMeshIntersector(scene).intersects_any(np.zeros_like(all_dirs), all_dirs)
     assert abs(int(any_hit.sum()) - pixels.shape[0]) <= 0.02 * pixels.shape[0]
+
+
+def test_posed_casting_in_the_object_frame_sees_what_casting_the_posed_mesh_sees():
+    """The kept-loaded path (rays mapped into the object frame by the inverse pose, one
+    BVH per mesh) must give the pixels and points of ray casting the posed mesh."""
+    from catpose.geometry import Similarity, axis_angle_to_matrix
+
+    mesh = template("camera")
+    for i in range(4):
+        rotation = axis_angle_to_matrix(
+            torch.tensor([math.pi + 0.4 * i, 0.3 + 0.5 * i, 0.1], dtype=torch.float64)
+        )
+        pose = Similarity(
+            torch.tensor(0.12 + 0.03 * i, dtype=torch.float64),
+            rotation,
+            torch.tensor([0.03 * i - 0.04, 0.01, 0.45 + 0.1 * i], dtype=torch.float64),
+        )
+        pixels, points = visible_points(pose.apply(mesh.vertices.double()), mesh.faces, CAMERA)
+        got_pixels, got_points = visible_points_posed(
+            mesh.vertices, mesh.faces, pose, CAMERA, "test-camera"
+        )
+        assert pixels.shape[0] > 100
+        assert torch.equal(got_pixels, pixels)
+        error = (got_points - points).norm(dim=1)
+        assert float(error.median()) < 1e-6 and float(error.max()) < 1e-4
+    # the same key with other vertices reloads the mesh instead of reusing the old one
+    bigger = mesh.vertices * 1.3
+    pose = Similarity(torch.tensor(0.15, dtype=torch.float64), rotation, pose.translation)
+    expected, _ = visible_points(pose.apply(bigger.double()), mesh.faces, CAMERA)
+    got, _ = visible_points_posed(bigger, mesh.faces, pose, CAMERA, "test-camera")
+    assert torch.equal(got, expected)
 
 
 def test_view_pose_is_upright_under_the_sampled_elevation():

@@ -272,3 +272,55 @@ def test_a_category_with_fewer_crops_than_a_batch_is_named_in_a_warning(crops, t
         assert main(args) == 0
     message = str(record[0].message)
     assert small in message and large not in message, message
+
+
+def test_stage_two_fast_paths_compute_the_step_they_replace(crops, smoke_run):
+    """Stage 2 remembers each crop's frozen deformation and the ray-cast template, reads
+    only features when its losses need no pose, and keeps read crops in memory: the loss
+    and every gradient of a step must equal those of the direct computation (DeformNet on
+    the batch, casting the posed mesh, the full registration forward, the crops read
+    again)."""
+    import catpose.train.stages as stages
+
+    overrides = ["register.template_views.weight=1.0", "register.loss.geometric=0.0",
+                 "register.loss.correspondence=0.0"]  # fmt: skip
+    config = load_config(SMOKE, overrides)
+    train, _ = training_datasets(config, crops)
+    indices = epoch_batches(train.categories, 2, 0, 0)[0]
+    assert train[indices[0]] is not train[indices[0]]  # callers get their own dict
+    reread = train.dataset[train.indices[indices[0]]]
+    assert torch.equal(train[indices[0]]["points"], reread["points"])
+    batch = collate_crops([train[i] for i in indices], indices)
+
+    def step(stage):
+        loss, _ = stage.loss(batch, 3)
+        grads = torch.autograd.grad(loss, [p for p in stage.net.parameters()])
+        return loss.detach(), grads
+
+    checkpoint = load_checkpoint(smoke_run / "deform" / "last.ckpt")
+    torch.manual_seed(0)
+    fast = RegisterStage(config, checkpoint)
+    step(fast)  # fills the caches
+    fast_loss, fast_grads = step(fast)
+
+    torch.manual_seed(0)
+    direct = RegisterStage(config, checkpoint)
+
+    def deform_directly(category, vertices, points):
+        with torch.no_grad():
+            return vertices + direct.deform_net(vertices, points)
+
+    direct._frozen_deformation = deform_directly
+    original_view = stages.render_template_view
+    full_forward = direct.net.forward
+    try:
+        stages.render_template_view = lambda *a, cache_key=None, **k: original_view(*a, **k)
+        direct.net.forward = lambda *a, features_only=False, **k: full_forward(*a, **k)
+        direct_loss, direct_grads = step(direct)
+    finally:
+        stages.render_template_view = original_view
+    assert torch.allclose(fast_loss, direct_loss, rtol=1e-4), (fast_loss, direct_loss)
+    # float32 rounding only (the gradient of a bias before a centring is ~0 either way)
+    got = torch.cat([g.reshape(-1) for g in fast_grads])
+    expected = torch.cat([g.reshape(-1) for g in direct_grads])
+    assert float((got - expected).norm()) <= 1e-4 * float(expected.norm())

@@ -7,8 +7,10 @@ that at most ``max_pairs`` distances exist at once.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from catpose.errors import InputError
@@ -22,6 +24,7 @@ __all__ = [
     "farthest_point_sampling",
     "ball_query",
     "gather_points",
+    "KDTREE_MIN_PAIRS",
 ]
 
 DEFAULT_MAX_PAIRS = 1 << 22
@@ -73,6 +76,52 @@ def gather_points(points: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
     return out.reshape(indices.shape + (points.shape[-1],))
 
 
+KDTREE_MIN_PAIRS = 1 << 18
+"""On CPU, query/reference sizes with at least this many pairs per cloud search a KD-tree
+(exact, ``O((N + M) log M)``) instead of forming the pairwise distances."""
+
+
+def _brute_force_indices(q: torch.Tensor, r: torch.Tensor, k: int, max_pairs: int) -> torch.Tensor:
+    """``(B, N, k)`` indices of the nearest reference points from chunked pairwise distances."""
+    n, m = q.shape[1], r.shape[1]
+    chunk = _chunk_size(m * q.shape[0], max_pairs)
+    r_detached = r.detach()
+    r_sq = (r_detached * r_detached).sum(-1)
+    indices = []
+    for start in range(0, n, chunk):
+        qc = q[:, start : start + chunk].detach()
+        d2 = (qc * qc).sum(-1)[..., None] + r_sq[:, None, :] - 2 * qc @ r_detached.transpose(1, 2)
+        if k == 1:  # argmin is several times faster than topk
+            indices.append(d2.argmin(dim=-1, keepdim=True))
+        else:
+            indices.append(d2.topk(k, dim=-1, largest=False, sorted=True).indices)
+    if not indices:
+        return torch.zeros((q.shape[0], 0, k), dtype=torch.long, device=q.device)
+    return torch.cat(indices, dim=1)
+
+
+def _kdtree_indices(q: torch.Tensor, r: torch.Tensor, k: int) -> torch.Tensor:
+    """``(B, N, k)`` indices of the nearest reference points from one KD-tree per cloud."""
+    from scipy.spatial import cKDTree
+
+    queries = q.detach().double().numpy()
+    references = r.detach().double().numpy()
+    out = np.empty((q.shape[0], q.shape[1], k), dtype=np.int64)
+
+    def search(row: int) -> None:  # scipy releases the GIL: rows run in parallel
+        tree = cKDTree(references[row], balanced_tree=False, compact_nodes=False)
+        out[row] = tree.query(queries[row], k)[1].reshape(q.shape[1], k)
+
+    threads = min(torch.get_num_threads(), q.shape[0])
+    if threads > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(search, range(q.shape[0])))
+    else:
+        for row in range(q.shape[0]):
+            search(row)
+    return torch.from_numpy(out)
+
+
 def knn(
     query: torch.Tensor, reference: torch.Tensor, k: int = 1, max_pairs: int = DEFAULT_MAX_PAIRS
 ) -> KNNResult:
@@ -94,20 +143,10 @@ def knn(
     n, m = query.shape[-2], reference.shape[-2]
     q = query.reshape((-1, n, 3))
     r = reference.reshape((-1, m, 3))
-    chunk = _chunk_size(m * q.shape[0], max_pairs)
-    r_detached = r.detach()
-    r_sq = (r_detached * r_detached).sum(-1)
-    indices = []
-    for start in range(0, n, chunk):
-        qc = q[:, start : start + chunk].detach()
-        d2 = (qc * qc).sum(-1)[..., None] + r_sq[:, None, :] - 2 * qc @ r_detached.transpose(1, 2)
-        if k == 1:  # argmin is several times faster than topk
-            indices.append(d2.argmin(dim=-1, keepdim=True))
-        else:
-            indices.append(d2.topk(k, dim=-1, largest=False, sorted=True).indices)
-    idx = (
-        torch.cat(indices, dim=1) if indices else torch.zeros((q.shape[0], 0, k), dtype=torch.long)
-    )
+    if q.device.type == "cpu" and n * m >= KDTREE_MIN_PAIRS:
+        idx = _kdtree_indices(q, r, k)
+    else:
+        idx = _brute_force_indices(q, r, k, max_pairs)
     neighbours = gather_points(r, idx)  # (B, N, k, 3)
     dist = ((q[:, :, None, :] - neighbours) ** 2).sum(-1)
     # Exact distances may reorder near-ties from the expanded form; keep closest first.

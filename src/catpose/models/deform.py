@@ -18,7 +18,8 @@ import torch
 from torch import nn
 
 from catpose.errors import InputError
-from catpose.models.gcn3d import GCN3DEncoder, GCN3DFeatures, upsample_nearest
+from catpose.geometry.pointcloud import gather_points, knn
+from catpose.models.gcn3d import GCN3DEncoder, GCN3DFeatures
 from catpose.models.linformer import LinformerBlock
 
 __all__ = ["DeformNetConfig", "DeformNet"]
@@ -129,20 +130,28 @@ class DeformNet(nn.Module):
                 f"batch sizes differ: template_vertices {template_vertices.shape[0]}, "
                 f"observed_points {observed_points.shape[0]}"
             )
-        template = self.template_encoder(template_vertices)
+        b = template_vertices.shape[0]
+        # A batch of one category repeats one template: encode it once and share it (the
+        # same features, and under autograd the same gradient, as encoding every row).
+        shared = b > 1 and bool((template_vertices == template_vertices[:1]).all())
+        template = self.template_encoder(template_vertices[:1] if shared else template_vertices)
         observed = self.encode_observed(observed_points)
         fine = template.points[0]
         local = []
         for level, (feature, points) in enumerate(
             zip(template.layers, template.points, strict=True)
         ):
+            if shared:
+                feature = feature.expand(b, -1, -1)
             if self.config.multiscale:
                 feature = self.enhance[level](feature, observed.layers[level])
             if points.shape[1] != fine.shape[1]:
-                feature = upsample_nearest(feature, points, fine)
+                nearest = knn(fine.detach(), points.detach(), 1).indices[..., 0]
+                feature = gather_points(feature, nearest.expand(b, -1))
             local.append(feature)
         v = fine.shape[1]
-        global_features = torch.cat([template.global_feature, observed.global_feature], dim=-1)
+        template_global = template.global_feature.expand(b, -1)
+        global_features = torch.cat([template_global, observed.global_feature], dim=-1)
         per_vertex = torch.cat(local + [global_features[:, None, :].expand(-1, v, -1)], dim=-1)
         return self.head(per_vertex)
 

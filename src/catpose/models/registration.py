@@ -36,6 +36,7 @@ __all__ = [
     "RegistrationConfig",
     "RegistrationNet",
     "RegistrationResult",
+    "RegistrationFeatures",
     "Matches",
     "GroupFit",
     "match_features",
@@ -82,6 +83,14 @@ class GroupFit(NamedTuple):
     best_group: torch.Tensor
     members: torch.Tensor
     valid: torch.Tensor
+
+
+class RegistrationFeatures(NamedTuple):
+    """The L2-normalised per-point features of :class:`RegistrationNet`:
+    ``mesh_features (B, M, C)`` and ``observed_features (B, N, C)``."""
+
+    mesh_features: torch.Tensor
+    observed_features: torch.Tensor
 
 
 class RegistrationResult(NamedTuple):
@@ -579,7 +588,8 @@ class RegistrationNet(nn.Module):
         mesh_points: torch.Tensor,
         observed_points: torch.Tensor,
         generator: torch.Generator | Sequence[torch.Generator] | None = None,
-    ) -> RegistrationResult:
+        features_only: bool = False,
+    ) -> RegistrationResult | RegistrationFeatures:
         """Register.
 
         Args:
@@ -587,11 +597,16 @@ class RegistrationNet(nn.Module):
             observed_points: ``(B, N, 3)`` observed points (camera frame, metres).
             generator: Random source of the groups (default: seeded by ``config.seed``,
                 so outputs are deterministic).
+            features_only: Stop after the features (a loss on them alone needs no pose;
+                through ``forward``, so DDP sees the pass).
 
         Returns:
-            :class:`RegistrationResult`.
+            :class:`RegistrationResult`, or :class:`RegistrationFeatures` with
+            ``features_only``.
         """
         fm, fo = self.features(mesh_points, observed_points)
+        if features_only:
+            return RegistrationFeatures(fm, fo)
         if generator is None:
             generator = torch.Generator().manual_seed(self.config.seed)
         c = self.config

@@ -161,6 +161,7 @@ class MitsubaRayCaster:
         self.scene = mi.load_dict(scene_dict)
         self.params = mi.traverse(self.scene)
         self.num_dynamic = len(sizes)
+        self._faces: list[torch.Tensor | None] = [None] * len(sizes)  # what Mitsuba holds
         ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes]
         self.dynamic_ids = ids[: len(sizes)]
         lookup = np.full(max(ids) + 1, -1, dtype=np.int64)
@@ -174,7 +175,10 @@ class MitsubaRayCaster:
             self.params[f"dynamic{i}.vertex_positions"] = mi.Float(
                 aligned_copy(v.detach().float().reshape(-1))
             )
-            self.params[f"dynamic{i}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
+            loaded = self._faces[i]
+            if loaded is None or loaded.shape != f.shape or not torch.equal(loaded, f):
+                self.params[f"dynamic{i}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
+                self._faces[i] = f.clone()
         self.params.update()
 
     def primary(
@@ -186,15 +190,25 @@ class MitsubaRayCaster:
         far: float,
         seed: int,
         with_hits: bool = True,
+        jitter: bool = True,
+        to_scene: torch.Tensor | None = None,
     ) -> PrimaryPass:
         """Cast ``spp`` jittered rays per window pixel, entirely inside one Dr.Jit kernel.
 
         Sub-pixel positions are stratified on a ``k x k`` grid when ``spp = k^2``
-        (uniform otherwise), drawn from PCG32 streams seeded by ``seed``. Every
+        (uniform otherwise), drawn from PCG32 streams seeded by ``seed``; with
+        ``jitter=False`` (and ``spp = 1``) every ray goes through its pixel's centre. Every
         per-call value is opaque, so one compiled kernel serves all windows,
         intrinsics and seeds. ``with_hits=False`` skips listing the dynamic hits (only
         needed for derivatives).
+
+        ``to_scene`` (a ``(3, 4)`` affine ``[A | b]``) maps camera coordinates to the
+        scene's: every ray is cast as ``A o + b + t A d``, so a mesh loaded once in its own
+        frame is seen as if it were posed by the inverse map (no BVH rebuild per pose).
+        Depths and directions stay the camera's.
         """
+        if not jitter and spp != 1:
+            raise ValueError("rays through pixel centres need spp=1")
         mi, dr = self._mi, self._dr
         h, w = window.height, window.width
         count = h * w * spp
@@ -206,8 +220,13 @@ class MitsubaRayCaster:
         width_o = dr.opaque(mi.UInt32, w)
         row = pixel // width_o
         col = pixel - row * width_o
-        rng = mi.PCG32(size=count, initstate=mi.UInt64(index), initseq=dr.opaque(mi.UInt64, seed))
-        jx, jy = rng.next_float32(), rng.next_float32()
+        if jitter:
+            rng = mi.PCG32(
+                size=count, initstate=mi.UInt64(index), initseq=dr.opaque(mi.UInt64, seed)
+            )
+            jx, jy = rng.next_float32(), rng.next_float32()
+        else:
+            jx = jy = mi.Float(0.5)
         if k * k == spp and k > 1:
             k_o = dr.opaque(mi.UInt32, k)
             sy = sub // k_o
@@ -224,7 +243,18 @@ class MitsubaRayCaster:
         norm = dr.norm(d)
         unit = d / norm
         start = dr.opaque(mi.Float, near) * norm
-        ray = mi.Ray3f(unit * start, unit)
+        origin, along = unit * start, unit
+        if to_scene is not None:
+            m = [[dr.opaque(mi.Float, float(x)) for x in row] for row in to_scene.tolist()]
+
+            def linear(v):
+                return mi.Vector3f(
+                    *(m[r][0] * v.x + m[r][1] * v.y + m[r][2] * v.z for r in range(3))
+                )
+
+            origin = linear(origin) + mi.Vector3f(m[0][3], m[1][3], m[2][3])
+            along = linear(along)
+        ray = mi.Ray3f(origin, along)
         ray.maxt = dr.opaque(mi.Float, far - near) * norm
         hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
         valid = hit.is_valid()

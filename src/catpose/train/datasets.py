@@ -9,15 +9,29 @@ from catpose.data import ObjectCropDataset
 from catpose.errors import ConfigError
 from catpose.train.config import TrainConfig
 
-__all__ = ["CropSubset", "training_datasets"]
+__all__ = ["CropSubset", "TRAIN_CACHE_ITEMS", "training_datasets"]
+
+
+TRAIN_CACHE_ITEMS = 4096
+"""Training crops kept in memory after their first read (~60 kB each at the CPU recipe's
+sizes): an item depends only on its index, and every epoch reads them all again."""
 
 
 class CropSubset:
-    """Some items of an :class:`ObjectCropDataset`, keeping ``root`` and ``categories``."""
+    """Some items of an :class:`ObjectCropDataset`, keeping ``root`` and ``categories``.
 
-    def __init__(self, dataset: ObjectCropDataset, indices: list[int]):
+    Args:
+        dataset: The crops.
+        indices: Which of them, in order.
+        cache_items: Keep up to this many items in memory after their first read (an
+            item is a pure function of its index; callers get a shallow copy).
+    """
+
+    def __init__(self, dataset: ObjectCropDataset, indices: list[int], cache_items: int = 0):
         self.dataset, self.indices = dataset, list(indices)
         self.root = dataset.root
+        self.cache_items = int(cache_items)
+        self._cache: dict[int, dict] = {}
 
     @property
     def categories(self) -> list[str]:
@@ -32,7 +46,12 @@ class CropSubset:
         return len(self.indices)
 
     def __getitem__(self, index: int) -> dict:
-        return self.dataset[self.indices[index]]
+        found = self._cache.get(index)
+        if found is None:
+            found = self.dataset[self.indices[index]]
+            if len(self._cache) < self.cache_items:
+                self._cache[index] = found
+        return dict(found)
 
 
 def training_datasets(
@@ -93,6 +112,6 @@ def training_datasets(
         )
     if not train_idx:
         raise ConfigError(f"{data}: no training crops (of categories {sorted(wanted) or 'any'})")
-    train = CropSubset(train_all, train_idx)
+    train = CropSubset(train_all, train_idx, cache_items=TRAIN_CACHE_ITEMS)
     validation = CropSubset(val_all, val_idx) if val_idx else None
     return train, validation

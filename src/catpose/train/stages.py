@@ -75,6 +75,10 @@ __all__ = [
 CPU = torch.device("cpu")
 
 
+_DEFORMED_CACHE_SIZE = 16_384
+"""Crops whose frozen deformation stage 2 remembers (a few MB per thousand crops)."""
+
+
 def _render_device() -> torch.device:
     from catpose import backend
 
@@ -290,6 +294,7 @@ class RegisterStage:
         self.net: nn.Module = build_registration(config).to(device)
         self._renderers: dict[Intrinsics, ObjectCropRenderer] = {}
         self.empty_renders = 0
+        self._deformed: dict[tuple[str, bytes], torch.Tensor] = {}  # frozen DeformNet's rows
         self.pseudo: PseudoPoses | None = None  # the current self-training round's labels
         self._pseudo_round: int | None = None
 
@@ -368,8 +373,7 @@ class RegisterStage:
         points = batch["points"].to(self.device)
         tpl = self.templates.get(batch["category"])
         vertices = tpl["vertices"].to(self.device)[None].expand(points.shape[0], -1, -1)
-        with torch.no_grad():
-            deformed = vertices + self.deform_net(vertices, points)
+        deformed = self._frozen_deformation(batch["category"], vertices, points)
         indices = batch.get("indices", list(range(points.shape[0])))
         mesh_points = torch.stack(
             [
@@ -383,6 +387,27 @@ class RegisterStage:
             ]
         )
         return deformed, mesh_points
+
+    def _frozen_deformation(
+        self, category: str, vertices: torch.Tensor, points: torch.Tensor
+    ) -> torch.Tensor:
+        """``(B, V, 3)`` deformed templates of the frozen DeformNet for ``(B, N, 3)`` crops.
+
+        A crop's observed points are the same every epoch and DeformNet is frozen and
+        computes each row on its own, so every crop is deformed once, alone (so that its
+        result does not depend on the batch it first came in, nor on where a resumed run
+        starts), and remembered, keyed by its category and the bytes of its points.
+        """
+        keys = [(category, row.detach().cpu().numpy().tobytes()) for row in points]
+        missing = [i for i, key in enumerate(keys) if key not in self._deformed]
+        if len(self._deformed) + len(missing) > _DEFORMED_CACHE_SIZE:
+            self._deformed.clear()
+            missing = list(range(len(keys)))
+        with torch.no_grad():
+            for i in missing:
+                one = vertices[i : i + 1]
+                self._deformed[keys[i]] = (one + self.deform_net(one, points[i : i + 1]))[0]
+        return torch.stack([self._deformed[key] for key in keys])
 
     def _groups(self, batch: dict, step: int, stream: int = 0) -> list[torch.Generator]:
         indices = batch.get("indices", list(range(batch["points"].shape[0])))
@@ -415,7 +440,7 @@ class RegisterStage:
             generator = step_generator(self.config.seed + 1_000_003, step, j)
             view = render_template_view(
                 deformed[i].cpu(), faces, points[i], batch["intrinsics"][i], points.shape[1],
-                cfg, generator, symmetric,
+                cfg, generator, symmetric, cache_key=(batch["category"], j),
             )  # fmt: skip
             ok.append(view is not None)
             rows.append(points[i] if view is None else view.points)
@@ -479,6 +504,7 @@ class RegisterStage:
             torch.cat([m for m, _, _ in blocks]),
             torch.cat([o for _, o, _ in blocks]),
             generator=[g for _, _, gs in blocks for g in gs],
+            features_only=warmup,  # the losses below read only the features then
         )
         start = 0 if warmup else b
         fm = result.mesh_features[start : start + b]

@@ -19,12 +19,15 @@ projection and point density resemble the real crop. Nothing here reads a pose l
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import torch
 
 from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix, project
+from catpose.render.base import Window
 from catpose.render.edge_sampling import MitsubaRayCaster
 
 __all__ = [
@@ -32,7 +35,9 @@ __all__ = [
     "TemplateView",
     "sample_view_pose",
     "visible_points",
+    "visible_points_posed",
     "render_template_view",
+    "POSED_CASTER_CACHE",
 ]
 
 
@@ -151,6 +156,39 @@ def _occlude(pixels: torch.Tensor, config: TemplateViewConfig, generator) -> tor
 
 
 _CASTERS: dict[tuple[int, int], MitsubaRayCaster] = {}
+_POSED_CASTERS: OrderedDict[Hashable, tuple[torch.Tensor, torch.Tensor, MitsubaRayCaster]] = (
+    OrderedDict()
+)
+POSED_CASTER_CACHE = 512
+"""Meshes :func:`render_template_view` keeps loaded in their own frame, by ``cache_key``
+(about 0.5 MB each at 3.5k faces)."""
+
+_EMPTY = (torch.zeros(0, 2, dtype=torch.long), torch.zeros(0, 3, dtype=torch.float64))
+
+
+def _pixel_box(vertices: torch.Tensor, intrinsics: Intrinsics) -> Window | None:
+    """The image pixels around the projection of camera-frame ``vertices`` (None: none)."""
+    front = vertices[vertices[:, 2] > 1e-3]
+    if front.shape[0] == 0:
+        return None
+    uv = project(front.double(), intrinsics)
+    u0, v0 = (uv.amin(0).floor().long()).tolist()
+    u1, v1 = (uv.amax(0).ceil().long()).tolist()
+    u0, v0 = max(u0, 0), max(v0, 0)
+    u1, v1 = min(u1, intrinsics.width - 1), min(v1, intrinsics.height - 1)
+    if u1 < u0 or v1 < v0:
+        return None
+    return Window(u0, v0, u1 - u0 + 1, v1 - v0 + 1)
+
+
+def _cast_box(caster, box: Window, intrinsics: Intrinsics, far: float, to_scene=None):
+    """One ray through each pixel centre of ``box``, in one Dr.Jit kernel: the covered
+    pixels ``(P, 2)`` as (u, v) and their camera-frame hits ``(P, 3)`` float64."""
+    hits = caster.primary(
+        intrinsics, box, 1, 1e-3, far, 0, with_hits=True, jitter=False, to_scene=to_scene
+    )
+    pixels = torch.stack((box.x0 + hits.pixel % box.width, box.y0 + hits.pixel // box.width), 1)
+    return pixels, hits.direction * hits.depth[:, None]
 
 
 def visible_points(
@@ -176,33 +214,63 @@ def visible_points(
     if key not in _CASTERS:
         _CASTERS[key] = MitsubaRayCaster([key])
     caster = _CASTERS[key]
+    box = _pixel_box(vertices, intrinsics)
+    if box is None:
+        return _EMPTY
     caster.update([vertices.detach().float()], [faces])
-    front = vertices[vertices[:, 2] > 1e-3]
-    empty = torch.zeros(0, 2, dtype=torch.long), torch.zeros(0, 3, dtype=torch.float64)
-    if front.shape[0] == 0:
-        return empty
-    uv = project(front.double(), intrinsics)
-    u0, v0 = (uv.amin(0).floor().long()).tolist()
-    u1, v1 = (uv.amax(0).ceil().long()).tolist()
-    u0, v0 = max(u0, 0), max(v0, 0)
-    u1, v1 = min(u1, intrinsics.width - 1), min(v1, intrinsics.height - 1)
-    if u1 < u0 or v1 < v0:
-        return empty
-    v, u = torch.meshgrid(torch.arange(v0, v1 + 1), torch.arange(u0, u1 + 1), indexing="ij")
-    pixels = torch.stack([u.reshape(-1), v.reshape(-1)], dim=1)
-    directions = torch.stack(
-        [
-            (pixels[:, 0].double() - intrinsics.cx) / intrinsics.fx,
-            (pixels[:, 1].double() - intrinsics.cy) / intrinsics.fy,
-            torch.ones(pixels.shape[0], dtype=torch.float64),
-        ],
-        dim=1,
-    )  # z = 1: the hit distance t is the depth
-    far = 2.0 * float(vertices[:, 2].max()) + 1.0
-    max_t = torch.full((directions.shape[0],), far, dtype=torch.float64)
-    hit = caster.cast(torch.zeros_like(directions), directions, max_t)
-    seen = hit.mesh >= 0
-    return pixels[seen], directions[seen] * hit.t[seen, None].double()
+    return _cast_box(caster, box, intrinsics, 2.0 * float(vertices[:, 2].max()) + 1.0)
+
+
+def visible_points_posed(
+    vertices: torch.Tensor,
+    faces: torch.Tensor,
+    pose: Similarity,
+    intrinsics: Intrinsics,
+    cache_key: Hashable,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`visible_points` of ``pose.apply(vertices)``, the mesh kept loaded.
+
+    The object-frame mesh is loaded once per ``cache_key`` (reloaded if its vertices
+    change) and the camera rays are mapped into its frame by the inverse pose, so a mesh
+    seen at many poses builds its BVH once.
+
+    Args:
+        vertices: ``(V, 3)`` object-frame vertices.
+        faces: ``(F, 3)``.
+        pose: Object-to-camera similarity (float64).
+        intrinsics: The camera.
+        cache_key: Names the mesh (e.g. the crop it is the deformed template of).
+
+    Returns:
+        As :func:`visible_points`.
+    """
+    posed = pose.apply(vertices.double())
+    box = _pixel_box(posed, intrinsics)
+    if box is None:
+        return _EMPTY
+    vertices = vertices.detach().float()
+    found = _POSED_CASTERS.get(cache_key)
+    same = (
+        found is not None
+        and found[0].shape == vertices.shape
+        and found[1].shape == faces.shape
+        and torch.equal(found[0], vertices)
+        and torch.equal(found[1], faces)
+    )
+    if not same:
+        caster = MitsubaRayCaster([(int(vertices.shape[0]), int(faces.shape[0]))])
+        caster.update([vertices], [faces])
+        found = (vertices.clone(), faces.clone(), caster)
+        _POSED_CASTERS[cache_key] = found
+        while len(_POSED_CASTERS) > POSED_CASTER_CACHE:
+            _POSED_CASTERS.popitem(last=False)
+    else:
+        _POSED_CASTERS.move_to_end(cache_key)
+    caster = found[2]
+    inverse = pose.inverse()
+    a = inverse.scale * inverse.rotation  # camera -> object: x' = a x + b
+    to_scene = torch.cat((a, inverse.translation[:, None]), dim=1)
+    return _cast_box(caster, box, intrinsics, 2.0 * float(posed[:, 2].max()) + 1.0, to_scene)
 
 
 def render_template_view(
@@ -215,6 +283,7 @@ def render_template_view(
     generator: torch.Generator,
     symmetric: bool = False,
     min_points: int = 16,
+    cache_key: Hashable | None = None,
 ) -> TemplateView | None:
     """Ray cast the template at a random upright pose in the observation's camera.
 
@@ -228,13 +297,18 @@ def render_template_view(
         generator: Random source.
         symmetric: The category is symmetric about +y (see :func:`sample_view_pose`).
         min_points: Fewer visible pixels than this: ``None`` (out of view).
+        cache_key: Names ``vertices`` (e.g. the crop whose frozen deformation it is): the
+            mesh then stays loaded in its own frame between calls
+            (:func:`visible_points_posed`); the view is the same.
 
     Returns:
         A :class:`TemplateView`, or ``None`` when too little of it is visible.
     """
     pose = sample_view_pose(observed_points, config, generator, symmetric)
-    posed = pose.apply(vertices.detach().double())
-    pixels, clean = visible_points(posed, faces, intrinsics)
+    if cache_key is None:
+        pixels, clean = visible_points(pose.apply(vertices.detach().double()), faces, intrinsics)
+    else:
+        pixels, clean = visible_points_posed(vertices, faces, pose, intrinsics, cache_key)
     clean = clean[_occlude(pixels, config, generator)]
     if clean.shape[0] < min_points:
         return None
