@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
 import torch
 from timing import best_time
 
@@ -19,6 +20,7 @@ def main() -> None:
     parser.add_argument("--recipe", default="training/cpu.yaml")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--no-startup", action="store_true", help="skip the start-up timing")
     args = parser.parse_args()
 
     from catpose import backend
@@ -80,8 +82,19 @@ def main() -> None:
     def baseline():
         icp_baseline(tpl, observed)
 
+    refined = {
+        name: PoseEstimator(estimator.deform_net, estimator.registration_net, config, refine=name)
+        for name in ("icp", "select", "rc")
+    }
+
+    def whole_with(name):
+        return lambda: refined[name].estimate_points(observed, intrinsics, "mug")
+
     rows = [("deformation", deform), ("registration", register), ("rendering", render),
             ("ICP refinement", refine), ("ours (deform+register+render+score)", whole),
+            ("ours+icp (whole estimate)", whole_with("icp")),
+            ("ours+select (whole estimate, mug: 4 starts)", whole_with("select")),
+            ("ours+rc (whole estimate)", whole_with("rc")),
             ("ICP baseline", baseline)]  # fmt: skip
     times = {name: best_time(fn, args.repeats) for name, fn in rows}
     reference = times["ICP baseline"]
@@ -93,6 +106,86 @@ def main() -> None:
     total = times["ours (deform+register+render+score)"] + times["ICP refinement"]
     print(
         f"{'ours+icp per object':<40} {total * 1e3:8.1f} ms  (target <= 500 ms: {'met' if total <= 0.5 else 'missed'})"
+    )
+    if not args.no_startup:
+        _startup(config, estimator, args.threads)
+
+
+def _startup(config, estimator, threads: int) -> None:
+    """``catpose estimate`` start-up: a whole process on a demo-sized frame (imports,
+    model load, kernel compiles; with Dr.Jit's kernel cache empty and warm), and inside
+    one process the model load and the first object against the next."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from catpose.pipeline import PoseEstimator
+    from catpose.train.checkpoints import save_checkpoint
+    from catpose.train.config import config_to_dict
+
+    root = Path(__file__).resolve().parents[1]
+    data = root / "benchmarks" / ".data" / "startup"
+    if not (data / "0000_meta.txt").is_file():
+        cli = str(Path(sys.executable).with_name("catpose"))
+        subprocess.run(
+            [cli, "synth", "--spec", str(root / "scenes" / "demo.yaml"), "--out", str(data),
+             "--num-scenes", "1", "--seed", "515151", "--quiet"],
+            check=True,
+        )  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp) / "run"
+        (run / "register").mkdir(parents=True)
+        save_checkpoint(
+            run / "register" / "best.ckpt",
+            {"stage": "register", "model": estimator.registration_net.state_dict(),
+             "deform_model": estimator.deform_net.state_dict(), "config": config_to_dict(config)},
+        )  # fmt: skip
+        command = [
+            str(Path(sys.executable).with_name("catpose")), "estimate",
+            "--depth", str(data / "0000_depth.png"), "--mask", str(data / "0000_mask.png"),
+            "--meta", str(data / "0000_meta.txt"), "--intrinsics", "295.5,295.1,160.3,121.1,320,240",
+            "--model", str(run), "--out", str(Path(tmp) / "poses.json"),
+        ]  # fmt: skip
+        objects = sum(
+            1 for line in (data / "0000_meta.txt").read_text().splitlines() if line.strip()
+        )
+        env = dict(os.environ, CATPOSE_THREADS=str(threads))
+        for label, home in (
+            ("empty kernel cache", Path(tmp) / "home"),
+            ("warm kernel cache", None),
+        ):
+            if home is not None:
+                home.mkdir()
+            run_env = env if home is None else dict(env, HOME=str(home))
+            start = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True, env=run_env)
+            seconds = time.perf_counter() - start
+            print(f"catpose estimate, {objects} objects, whole process ({label}): {seconds:6.2f} s")
+        start = time.perf_counter()
+        loaded = PoseEstimator.from_checkpoint(run)
+        load = time.perf_counter() - start
+    from catpose.geometry import Intrinsics
+    from catpose.instances import assign_categories
+    from catpose.io.images import read_depth_png
+    from catpose.io.nocs import read_nocs_mask, read_nocs_meta
+
+    depth = torch.from_numpy(read_depth_png(data / "0000_depth.png"))
+    mask = torch.from_numpy(read_nocs_mask(data / "0000_mask.png"))
+    intrinsics = Intrinsics.parse("295.5,295.1,160.3,121.1,320,240")
+    ids = [int(i) for i in np.unique(mask.numpy()) if 0 < i < 255]
+    meta = read_nocs_meta(data / "0000_meta.txt")
+    categories = assign_categories(ids, meta=meta).categories
+    times = []
+    for _ in range(2):
+        start = time.perf_counter()
+        loaded.estimate_frame(depth, mask, intrinsics, categories)
+        times.append(time.perf_counter() - start)
+    print(
+        f"in one process: model load {1e3 * load:.0f} ms; first frame {times[0]:.2f} s, "
+        f"the same frame again {times[1]:.2f} s ({objects} objects)"
     )
 
 

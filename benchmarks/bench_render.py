@@ -152,6 +152,9 @@ def main() -> None:
                 f"{mesh_name:22s} {name:26s} {1e3 * fwd:8.1f} {1e3 * fb:11.1f} {fwd / floor:10.1f} {fb / floor:10.1f}"
             )
 
+    for mesh_name, (vertices, faces) in meshes.items():
+        _breakdown(mesh_name, vertices, faces, args.repeats)
+
     vertices, faces = next(iter(meshes.values()))
     weights = _pose_loss_weights()
     reference = _finite_difference_pose_gradient(vertices, faces, weights)
@@ -192,6 +195,64 @@ def main() -> None:
         f"soft rasterizer at 640x480, {faces.shape[0]} faces, fwd+bwd: peak resident memory "
         f"{peak:.0f} MiB for the whole process ({base:.0f} MiB before rendering)"
     )
+
+
+def _breakdown(mesh_name: str, vertices, faces, repeats: int) -> None:
+    """Where one fwd+bwd of the edge estimator (1 spp) spends its time: the BVH update,
+    the primary cast (one Dr.Jit kernel, hits listed), the silhouette-edge pass (edge
+    samples in torch and their visibility cast), and the rest in torch (interior depth
+    from the hit triangles, assembling the images, the backward pass)."""
+    import catpose.render.edge_sampling as es
+
+    spent: dict[str, float] = {}
+    wrapped = {
+        "BVH update": (es.MitsubaRayCaster, "update"),
+        "primary cast": (es.MitsubaRayCaster, "primary"),
+        "silhouette pass": (es, "_silhouette_contributions"),
+    }
+    originals = {name: getattr(owner, attr) for name, (owner, attr) in wrapped.items()}
+
+    def timed(name, fn):
+        def inner(*a, **k):
+            start = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - start
+
+        return inner
+
+    renderer = MitsubaDepthRenderer(CAMERA, spp=1)
+    total = {"forward": 0.0, "backward": 0.0}
+
+    def once():
+        leaf = vertices.clone().requires_grad_()
+        start = time.perf_counter()
+        out = renderer.render(leaf, faces)
+        middle = time.perf_counter()
+        out.weighted_depth.sum().backward()
+        leaf.grad.sum().item()
+        total["forward"] += middle - start
+        total["backward"] += time.perf_counter() - middle
+
+    for name, (owner, attr) in wrapped.items():
+        setattr(owner, attr, timed(name, originals[name]))
+    try:
+        once()  # warm-up
+        spent.clear()
+        total.update(forward=0.0, backward=0.0)
+        for _ in range(repeats):
+            once()
+    finally:
+        for name, (owner, attr) in wrapped.items():
+            setattr(owner, attr, originals[name])
+    parts = {k: v / repeats for k, v in spent.items()}
+    parts["backward pass"] = total["backward"] / repeats
+    parts["other torch (interior depth, images)"] = (
+        total["forward"] / repeats - sum(spent.values()) / repeats
+    )
+    shown = ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in parts.items())
+    print(f"breakdown, ours edge 1spp fwd+bwd, {mesh_name}, mean of {repeats}: {shown}")
 
 
 def _softras_peak_mib() -> tuple[float, float]:

@@ -347,3 +347,69 @@ def test_mesh_crossing_the_camera_plane_keeps_gradients_finite(estimator):
     (out.weighted_depth.double() * _smooth_weights()).sum().backward()
     assert torch.isfinite(out.depth).all() and torch.isfinite(leaf.grad).all()
     assert float(out.mask.detach().sum()) > 0
+
+
+@pytest.mark.parametrize("field", ["weighted_depth", "depth"])
+def test_forward_mode_derivatives_match_finite_differences(field):
+    """The edge estimator in torch forward mode (dual tensors, as the gradient study's
+    derivative images use it) against central finite differences, for the weighted depth
+    and the depth, with a wall behind the quad (so that depth = weighted / coverage
+    changes at the silhouette)."""
+    import torch.autograd.forward_ad as forward_ad
+
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, static_geometry=[WALL])
+
+    def loss(renderer_, shift, seed):
+        return _quad_loss(renderer_, shift, seed, field)
+
+    fd = _fd_gradient(loss, [WALL])
+    for axis in range(3):
+        tangent = torch.zeros(3, dtype=torch.float64)
+        tangent[axis] = 1.0
+        values = []
+        for seed in (0, 1):
+            with forward_ad.dual_level():
+                shift = forward_ad.make_dual(torch.zeros(3, dtype=torch.float64), tangent)
+                out = renderer.render(QUAD + shift, QUAD_FACES, seed=seed)
+                image = forward_ad.unpack_dual(getattr(out, field)).tangent
+            values.append(float((image.double() * _smooth_weights()).sum()))
+        derivative = sum(values) / len(values)
+        assert abs(derivative - float(fd[axis])) < 0.05 * abs(float(fd[axis])) + 1e-6, (
+            axis,
+            derivative,
+            fd,
+        )
+
+
+def test_image_assembly_backward_equals_adding_the_contributions_in_torch():
+    """The renderer's images take their derivatives from zero-valued per-pixel
+    contributions; its custom backward (reading gradients at the contributing pixels
+    only) must equal autograd through plainly adding them to the images and forming the
+    depth, for losses on all four images, with repeated pixels, uncovered pixels and
+    coverage below the depth's clamp."""
+    from catpose.render.edge_sampling import _assembled_in_torch, _ZeroValuedContributions
+
+    gen = torch.Generator().manual_seed(3)
+    pixels = 50
+    cover = torch.rand(pixels, generator=gen, dtype=torch.float64)
+    cover[:10] = 0.0  # uncovered
+    cover[10:12] = 1e-8  # below the clamp
+    weighted = cover * (0.5 + torch.rand(pixels, generator=gen, dtype=torch.float64))
+    obj = cover * (torch.rand(pixels, generator=gen, dtype=torch.float64) > 0.3)
+    depth = torch.where(cover > 0, weighted / cover.clamp(min=1e-6), torch.zeros_like(cover))
+    base = torch.stack((obj, cover, weighted, depth))
+    pixel = torch.randint(0, pixels, (200,), generator=gen)
+    loss_weights = torch.randn(4, pixels, generator=gen, dtype=torch.float64)
+
+    def gradient(assemble):
+        values = torch.zeros(3, pixel.shape[0], dtype=torch.float64, requires_grad=True)
+        outputs = assemble(values)
+        for got, expected in zip(outputs, base, strict=True):
+            assert torch.equal(got.detach(), expected)  # zero-valued: the images unchanged
+        sum((w * o).sum() for w, o in zip(loss_weights, outputs, strict=True)).backward()
+        return values.grad
+
+    fast = gradient(lambda v: _ZeroValuedContributions.apply(v, pixel, (base,)))
+    plain = gradient(lambda v: _assembled_in_torch(v, pixel, base))
+    assert torch.allclose(fast, plain, rtol=1e-12, atol=1e-12)
+    assert fast.abs().sum() > 0

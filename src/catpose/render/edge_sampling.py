@@ -98,6 +98,84 @@ def _to_torch(values, dtype) -> torch.Tensor:
     return torch.from_numpy(values.numpy().astype(dtype, copy=True))
 
 
+def _images_to_torch(images) -> torch.Tensor:
+    """Evaluated flat Dr.Jit images as the rows of one ``(len(images), N)`` float32 tensor
+    (one copy each, straight from Dr.Jit's memory)."""
+    out = torch.empty((len(images), len(images[0])), dtype=torch.float32)
+    for row, image in zip(out.numpy(), images, strict=True):
+        np.copyto(row, image.numpy(), casting="same_kind")
+    return out
+
+
+class _ZeroValuedContributions(torch.autograd.Function):
+    """The rendered images, with derivatives entering through zero-valued contributions.
+
+    ``forward(values (3, N), pixel (N,), (base (4, P),))`` returns ``(obj, cover,
+    weighted, depth)`` as flat ``(P,)`` images: ``base``'s rows (the contributions are zero
+    in value; ``depth = weighted / max(cover, 1e-6)`` where ``cover > 0``, else 0). Their
+    derivatives are those of adding each column of ``values`` to its pixel of ``base``
+    and forming the depth from the sum; the backward pass reads the incoming gradients at
+    the N contributing pixels only (no full-image operation). Reverse mode only: forward
+    mode takes :func:`_assembled_in_torch`.
+    """
+
+    @staticmethod
+    def forward(values, pixel, held):
+        (base,) = held  # in a tuple: not an input to autograd (the outputs are its views)
+        return tuple(base.unbind(0))
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        _, pixel, (base,) = inputs
+        ctx.save_for_backward(pixel, base)
+        ctx.set_materialize_grads(False)  # outputs no loss reads get no zero-filled images
+
+    @staticmethod
+    def _depth_derivatives(pixel, base):
+        """d depth / d weighted and d depth / d cover at ``pixel`` (as the clamped
+        division and the ``where`` give them)."""
+        cover, weighted = base[1, pixel], base[2, pixel]
+        covered = cover > 0
+        clamped = cover.clamp(min=1e-6)
+        d_weighted = torch.where(covered, 1.0 / clamped, torch.zeros_like(cover))
+        d_cover = torch.where(
+            covered & (cover >= 1e-6), -weighted / clamped**2, torch.zeros_like(cover)
+        )
+        return d_weighted, d_cover
+
+    @staticmethod
+    def backward(ctx, g_obj, g_cover, g_weighted, g_depth):
+        pixel, base = ctx.saved_tensors
+        zeros = base.new_zeros(pixel.shape[0])
+
+        def at(g):
+            return zeros if g is None else g.index_select(0, pixel)
+
+        grad_cover, grad_weighted = at(g_cover), at(g_weighted)
+        if g_depth is not None:
+            d_weighted, d_cover = _ZeroValuedContributions._depth_derivatives(pixel, base)
+            depth_at = g_depth.index_select(0, pixel)
+            grad_cover = grad_cover + depth_at * d_cover
+            grad_weighted = grad_weighted + depth_at * d_weighted
+        return torch.stack((at(g_obj), grad_cover, grad_weighted)), None, None
+
+
+def _has_tangent(tensor: torch.Tensor) -> bool:
+    import torch.autograd.forward_ad as forward_ad
+
+    return forward_ad.unpack_dual(tensor).tangent is not None
+
+
+def _assembled_in_torch(values, pixel, base):
+    """What :class:`_ZeroValuedContributions` computes, as plain torch operations on the
+    whole images (any autograd mode; forward-mode AD uses it)."""
+    obj, cover, weighted = base[:3].index_add(1, pixel, values).unbind(0)
+    depth = torch.where(
+        cover.detach() > 0, weighted / cover.clamp(min=1e-6), torch.zeros_like(weighted)
+    )
+    return obj, cover, weighted, depth
+
+
 def aligned_copy(values: torch.Tensor) -> torch.Tensor:
     """A fresh contiguous copy (torch allocates 64-byte aligned buffers).
 
@@ -112,19 +190,35 @@ def aligned_copy(values: torch.Tensor) -> torch.Tensor:
 class PrimaryPass(NamedTuple):
     """Per-pixel results of the camera rays and the samples that hit dynamic meshes.
 
-    ``object_coverage``, ``coverage`` and ``weighted_depth`` are flat ``(H*W,)``
-    float32 images; the other fields describe the dynamic hits: their flat pixel,
-    mesh and face index, depth and ray direction (``d_z = 1``).
+    ``images`` is ``(4, H*W)`` float32: object coverage, coverage, coverage-weighted
+    depth and depth (``weighted / coverage`` where covered, else 0; also as the flat views
+    ``object_coverage``, ``coverage``, ``weighted_depth``, ``pixel_depth``); the other
+    fields describe the dynamic hits: their flat pixel, mesh and face index, depth and
+    ray direction (``d_z = 1``).
     """
 
-    object_coverage: torch.Tensor
-    coverage: torch.Tensor
-    weighted_depth: torch.Tensor
+    images: torch.Tensor
     pixel: torch.Tensor
     mesh: torch.Tensor
     face: torch.Tensor
     depth: torch.Tensor
     direction: torch.Tensor
+
+    @property
+    def object_coverage(self) -> torch.Tensor:
+        return self.images[0]
+
+    @property
+    def coverage(self) -> torch.Tensor:
+        return self.images[1]
+
+    @property
+    def weighted_depth(self) -> torch.Tensor:
+        return self.images[2]
+
+    @property
+    def pixel_depth(self) -> torch.Tensor:
+        return self.images[3]
 
 
 class MitsubaRayCaster:
@@ -271,20 +365,21 @@ class MitsubaRayCaster:
         prim = hit.prim_index
         # One kernel traces the rays; everything below reads its stored results.
         dr.eval(z, object_hit, any_hit, is_dynamic, shape_id, prim)
-        if spp == 1:  # one ray per pixel: the per-ray values are the pixel values
-            sums = [object_hit, any_hit, z]
+        if spp == 1:  # one ray per pixel: the per-ray values are the pixel values (and
+            sums = [object_hit, any_hit, z, z]  # the depth is the hit's z, 0 on a miss)
         else:
             sums = [
                 dr.block_sum(object_hit, spp),
                 dr.block_sum(any_hit, spp),
                 dr.block_sum(z * inv_spp, spp),
             ]
+            # depth = weighted / coverage where covered (the clamp as in the derivatives)
+            sums.append(dr.select(sums[1] > 0, sums[2] / dr.maximum(sums[1], 1e-6), mi.Float(0.0)))
         if not with_hits:
             dr.eval(*sums)
-            images = [_to_torch(x, np.float32) for x in sums]
             empty = torch.zeros(0, dtype=torch.long)
             return PrimaryPass(
-                *images,
+                _images_to_torch(sums),
                 empty,
                 empty,
                 empty,
@@ -293,7 +388,7 @@ class MitsubaRayCaster:
             )
         chosen = dr.compress(is_dynamic)
         picked = [
-            dr.gather(mi.UInt32, pixel, chosen),
+            chosen if spp == 1 else dr.gather(mi.UInt32, pixel, chosen),  # spp 1: ray = pixel
             dr.gather(mi.UInt32, shape_id, chosen),
             dr.gather(mi.UInt32, prim, chosen),
             dr.gather(mi.Float, z, chosen),
@@ -301,18 +396,56 @@ class MitsubaRayCaster:
             dr.gather(mi.Float, d.y, chosen),
         ]
         dr.eval(*sums, *picked)
-        images = [_to_torch(x, np.float32) for x in sums]
         pix, sid, face, z_hit, dx, dy = (x.numpy() for x in picked)
         mesh = self._lookup[torch.from_numpy(sid.astype(np.int64))]
         directions = torch.from_numpy(np.stack([dx, dy, np.ones_like(dx)], -1).astype(np.float64))
         return PrimaryPass(
-            *images,
+            _images_to_torch(sums),
             torch.from_numpy(pix.astype(np.int64)),
             mesh,
             torch.from_numpy(face.astype(np.int64)),
             torch.from_numpy(z_hit.astype(np.float64)),
             directions,
         )
+
+    def cast_pixels(
+        self, uv: torch.Tensor, intrinsics: Intrinsics, near: float, far: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Camera rays through full-image pixel coordinates ``uv (N, 2)``, clipped to
+        ``[near, far]`` in z, built and cast in one Dr.Jit kernel.
+
+        Returns:
+            ``(mesh (N,) int64, z (N,) float64)``: the index of the first mesh hit
+            (dynamic then static; -1 on a miss) and its camera z (inf on a miss).
+        """
+        mi, dr = self._mi, self._dr
+        if uv.shape[0] == 0:
+            return torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.float64)
+        flat = aligned_copy(uv.detach().float().reshape(-1))
+        both = mi.Float(flat)
+        index = dr.arange(mi.UInt32, uv.shape[0])
+        u = dr.gather(mi.Float, both, 2 * index)
+        v = dr.gather(mi.Float, both, 2 * index + 1)
+        d = mi.Vector3f(
+            (u - dr.opaque(mi.Float, intrinsics.cx)) * dr.opaque(mi.Float, 1.0 / intrinsics.fx),
+            (v - dr.opaque(mi.Float, intrinsics.cy)) * dr.opaque(mi.Float, 1.0 / intrinsics.fy),
+            1.0,
+        )
+        norm = dr.norm(d)
+        unit = d / norm
+        start = dr.opaque(mi.Float, near) * norm
+        ray = mi.Ray3f(unit * start, unit)
+        ray.maxt = dr.opaque(mi.Float, far - near) * norm
+        hit = self.scene.ray_intersect_preliminary(ray, coherent=False)
+        z = dr.select(hit.is_valid(), (start + hit.t) / norm, dr.inf)
+        shape = dr.reinterpret_array(mi.UInt32, hit.shape)
+        dr.eval(z, shape)
+        z_t = _to_torch(z, np.float64)
+        shape_id = _to_torch(shape, np.int64)
+        known = torch.isfinite(z_t) & (shape_id > 0) & (shape_id < self._lookup.shape[0])
+        mesh = torch.where(known, self._lookup[shape_id.clamp(0, self._lookup.shape[0] - 1)], -1)
+        z_t = torch.where(mesh >= 0, z_t, torch.inf)
+        return mesh, z_t
 
     def cast(
         self, origins: torch.Tensor, directions: torch.Tensor, max_t: torch.Tensor
@@ -344,28 +477,6 @@ class MitsubaRayCaster:
         )
 
 
-def _directions(intrinsics: Intrinsics, uv: torch.Tensor) -> torch.Tensor:
-    """Unnormalised ray directions with ``d_z = 1`` through full-image pixel coords."""
-    return torch.stack(
-        (
-            (uv[:, 0] - intrinsics.cx) / intrinsics.fx,
-            (uv[:, 1] - intrinsics.cy) / intrinsics.fy,
-            torch.ones_like(uv[:, 0]),
-        ),
-        dim=-1,
-    )
-
-
-def _cast_camera_rays(caster, directions, near, far):
-    """Cast rays from the near plane along ``directions`` (d_z = 1); returns hits and z."""
-    norm = directions.norm(dim=-1)
-    unit = directions / norm[:, None]
-    start = near * norm  # distance from the camera centre to the near plane along the ray
-    hit = caster.cast(unit * start[:, None], unit, (far - near) * norm)
-    z = (start + hit.t) / norm  # since d_z = 1 and |d| = norm
-    return hit, z
-
-
 def _face_planes(vertices, faces, mesh_index, face_index) -> torch.Tensor:
     """Plane ``(n, n . p0)`` of each hit face, ``(N, 4)``, with ``n = (p1 - p0) x (p2 - p0)``.
 
@@ -374,11 +485,11 @@ def _face_planes(vertices, faces, mesh_index, face_index) -> torch.Tensor:
     """
     out = None
     for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
-        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        p0, p1, p2 = (v.index_select(0, f[:, k]) for k in range(3))
         normal = torch.linalg.cross(p1 - p0, p2 - p0, dim=-1)
         planes = torch.cat((normal, (normal * p0).sum(-1, keepdim=True)), dim=-1)  # (F, 4)
         if len(vertices) == 1:
-            return planes[face_index]
+            return planes.index_select(0, face_index)
         rows = torch.nonzero(mesh_index == i, as_tuple=True)[0]
         if out is None:
             out = planes.new_zeros((mesh_index.shape[0], 4))
@@ -421,16 +532,17 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
     """
     with torch.no_grad():
         vd = v.detach()
-        p0, p1, p2 = vd[f[:, 0]], vd[f[:, 1]], vd[f[:, 2]]
+        p0, p1, p2 = (vd.index_select(0, f[:, k]) for k in range(3))
         front = (torch.linalg.cross(p1 - p0, p2 - p0, dim=-1) * (p0 + p1 + p2)).sum(-1) < 0
         across = _cached_edge_neighbours(f)
         boundary = across < 0
         silhouette = boundary | (front[:, None] & ~front[across.clamp(min=0)])
-        face_id, edge_id = torch.nonzero(silhouette, as_tuple=True)
-        a = f[face_id, (edge_id + 1) % 3]
-        b = f[face_id, (edge_id + 2) % 3]
-        c = f[face_id, edge_id]
-        in_front = (vd[a, 2] > near) & (vd[b, 2] > near) & (vd[c, 2] > near)
+        # edge e of a face runs from its vertex e+1 to e+2, opposite vertex e
+        a = f[:, [1, 2, 0]][silhouette]
+        b = f[:, [2, 0, 1]][silhouette]
+        c = f[silhouette]
+        z = vd[:, 2]
+        in_front = (z[a] > near) & (z[b] > near) & (z[c] > near)
         a, b, c = a[in_front], b[in_front], c[in_front]
 
     def project(points: torch.Tensor) -> torch.Tensor:  # only vertices in front of the camera
@@ -500,10 +612,7 @@ def render_edge_sampled(
     needs_grad = any(_carries_derivatives(v) for v in vertices)
     primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
     # Channels: object coverage, coverage, coverage-weighted depth; (3, H*W).
-    images = torch.stack((primary.object_coverage, primary.coverage, primary.weighted_depth)).to(
-        dtype
-    )
-    needs_grad = any(_carries_derivatives(v) for v in vertices)
+    images = primary.images.to(dtype)
     pixels, values = [], []  # zero-valued contributions that carry the derivatives
     if needs_grad and primary.pixel.numel():
         # Interior derivative: each dynamic hit's depth rebuilt from its triangle, entered
@@ -521,14 +630,19 @@ def render_edge_sampled(
         if found is not None:
             pixels.append(found[0])
             values.append(found[1].to(dtype))
-    if pixels:
-        images = images.index_add(1, torch.cat(pixels), torch.cat(values, dim=1))
-    elif needs_grad:  # keep the outputs attached even when nothing in view depends on them
-        images = images + sum(v.sum() for v in vertices) * 0.0
-    obj, cover, weighted = images.reshape(3, h, w).unbind(0)
-    depth = torch.where(
-        cover.detach() > 0, weighted / cover.clamp(min=1e-6), torch.zeros_like(weighted)
-    )
+    if needs_grad:
+        if pixels:
+            pixel, value = torch.cat(pixels), torch.cat(values, dim=1)
+        else:  # keep the outputs attached even when nothing in view depends on them
+            pixel = torch.zeros(1, dtype=torch.long)
+            value = (sum(v.sum() for v in vertices) * 0.0).expand(3, 1)
+        if _has_tangent(value):
+            obj, cover, weighted, depth = _assembled_in_torch(value, pixel, images)
+        else:
+            obj, cover, weighted, depth = _ZeroValuedContributions.apply(value, pixel, (images,))
+    else:
+        obj, cover, weighted, depth = _ZeroValuedContributions.forward(None, None, (images,))
+    obj, cover, weighted, depth = (x.reshape(h, w) for x in (obj, cover, weighted, depth))
     return RenderOutput(depth, obj, cover, weighted, window)
 
 
@@ -555,12 +669,11 @@ def _silhouette_contributions(
         inside &= (z_fg > near) & (z_fg < far)
         # One cast for both questions: is the silhouette point visible, and what lies
         # just outside it (the background the silhouette moves over)?
-        directions = _directions(
-            intrinsics, torch.cat((sd, sd + _OUTSIDE_OFFSET_PX * normal.double()))
+        found, z = caster.cast_pixels(
+            torch.cat((sd, sd + _OUTSIDE_OFFSET_PX * normal.double())), intrinsics, near, far
         )
-        hit, z = _cast_camera_rays(caster, directions, near, far)
-        point_hit, point_z = hit.mesh[:n], z[:n]
-        bg_mesh, bg_z = hit.mesh[n:], z[n:]
+        point_hit, point_z = found[:n], z[:n]
+        bg_mesh, bg_z = found[n:], z[n:]
         visible = (point_hit < 0) | (point_z >= z_fg.double() * (1 - _VISIBILITY_SLACK))
         keep = inside & visible
         bg_any = bg_mesh >= 0
