@@ -113,8 +113,10 @@ def main() -> None:
 
 def _startup(config, estimator, threads: int) -> None:
     """``catpose estimate`` start-up: a whole process on a demo-sized frame (imports,
-    model load, kernel compiles; with Dr.Jit's kernel cache empty and warm), and inside
-    one process the model load and the first object against the next."""
+    model load, kernel compiles; with Dr.Jit's kernel cache empty and warm; ``--refine
+    none``, so that the frame's own work is small), and inside one process the model
+    load and the first frame against the same frame again: the process's wall time less
+    the second frame is its start-up."""
     import os
     import subprocess
     import sys
@@ -147,12 +149,13 @@ def _startup(config, estimator, threads: int) -> None:
             str(Path(sys.executable).with_name("catpose")), "estimate",
             "--depth", str(data / "0000_depth.png"), "--mask", str(data / "0000_mask.png"),
             "--meta", str(data / "0000_meta.txt"), "--intrinsics", "295.5,295.1,160.3,121.1,320,240",
-            "--model", str(run), "--out", str(Path(tmp) / "poses.json"),
+            "--model", str(run), "--out", str(Path(tmp) / "poses.json"), "--refine", "none",
         ]  # fmt: skip
         objects = sum(
             1 for line in (data / "0000_meta.txt").read_text().splitlines() if line.strip()
         )
         env = dict(os.environ, CATPOSE_THREADS=str(threads))
+        walls = {}
         for label, home in (
             ("empty kernel cache", Path(tmp) / "home"),
             ("warm kernel cache", None),
@@ -162,10 +165,9 @@ def _startup(config, estimator, threads: int) -> None:
             run_env = env if home is None else dict(env, HOME=str(home))
             start = time.perf_counter()
             subprocess.run(command, check=True, capture_output=True, env=run_env)
-            seconds = time.perf_counter() - start
-            print(f"catpose estimate, {objects} objects, whole process ({label}): {seconds:6.2f} s")
+            walls[label] = time.perf_counter() - start
         start = time.perf_counter()
-        loaded = PoseEstimator.from_checkpoint(run)
+        loaded = PoseEstimator.from_checkpoint(run, refine="none")
         load = time.perf_counter() - start
     from catpose.geometry import Intrinsics
     from catpose.instances import assign_categories
@@ -184,9 +186,15 @@ def _startup(config, estimator, threads: int) -> None:
         loaded.estimate_frame(depth, mask, intrinsics, categories)
         times.append(time.perf_counter() - start)
     print(
-        f"in one process: model load {1e3 * load:.0f} ms; first frame {times[0]:.2f} s, "
-        f"the same frame again {times[1]:.2f} s ({objects} objects)"
+        f"catpose estimate start-up ({objects} objects, --refine none): in one process the "
+        f"model load {1e3 * load:.0f} ms, the first frame {times[0]:.2f} s, the same frame "
+        f"again {times[1]:.2f} s"
     )
+    for label, wall in walls.items():
+        print(
+            f"  whole process, {label}: {wall:.2f} s, of which start-up (imports, load, "
+            f"compiles) {wall - times[1]:.2f} s"
+        )
 
 
 if __name__ == "__main__":
