@@ -151,3 +151,17 @@ def test_chamfer_on_large_clouds_matches_brute_force(monkeypatch):
     d2 = _brute_d2(a.double(), b.double())
     expected = d2.min(-1).values.mean(-1) + d2.min(-2).values.mean(-1)
     np.testing.assert_allclose(chamfer_distance(a, b).numpy(), expected.numpy(), rtol=1e-5)
+
+
+def test_knn_on_large_clouds_with_a_nan_point_does_not_raise():
+    """A diverged training step may feed NaN points: the KD-tree path must not turn that
+    into an exception (the trainer skips non-finite losses); finite rows stay exact."""
+    gen = torch.Generator().manual_seed(13)
+    q = torch.rand(1000, 3, generator=gen)
+    r = torch.rand(1000, 3, generator=gen)
+    q[5, 0] = float("nan")
+    got = knn(q, r, k=1)
+    expected = _brute_d2(q.double(), r.double()).argmin(-1)
+    finite = torch.isfinite(q).all(-1)
+    assert torch.equal(got.indices[finite, 0], expected[finite])
+    assert not torch.isfinite(got.distances[5]).any()

@@ -143,7 +143,9 @@ def knn(
     n, m = query.shape[-2], reference.shape[-2]
     q = query.reshape((-1, n, 3))
     r = reference.reshape((-1, m, 3))
-    if q.device.type == "cpu" and n * m >= KDTREE_MIN_PAIRS:
+    large = q.device.type == "cpu" and n * m >= KDTREE_MIN_PAIRS
+    # non-finite points (a diverged step) keep the brute force's behaviour: no exception
+    if large and bool(torch.isfinite(q).all()) and bool(torch.isfinite(r).all()):
         idx = _kdtree_indices(q, r, k)
     else:
         idx = _brute_force_indices(q, r, k, max_pairs)
