@@ -187,6 +187,20 @@ def aligned_copy(values: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def _camera_rays(mi, dr, u, v, intrinsics: Intrinsics, near: float):
+    """Dr.Jit camera rays through full-image pixel coordinates ``u``, ``v`` (opaque
+    intrinsics: one kernel for every camera). Returns ``(d, norm, unit, start)``: the
+    direction with ``d_z = 1``, its length, the unit direction and the distance along it
+    to the near plane."""
+    d = mi.Vector3f(
+        (u - dr.opaque(mi.Float, intrinsics.cx)) * dr.opaque(mi.Float, 1.0 / intrinsics.fx),
+        (v - dr.opaque(mi.Float, intrinsics.cy)) * dr.opaque(mi.Float, 1.0 / intrinsics.fy),
+        1.0,
+    )
+    norm = dr.norm(d)
+    return d, norm, d / norm, dr.opaque(mi.Float, near) * norm
+
+
 class PrimaryPass(NamedTuple):
     """Per-pixel results of the camera rays and the samples that hit dynamic meshes.
 
@@ -329,14 +343,7 @@ class MitsubaRayCaster:
             jx, jy = (mi.Float(sx) + jx) * inv_k, (mi.Float(sy) + jy) * inv_k
         u = mi.Float(col) + dr.opaque(mi.Float, window.x0 - 0.5) + jx
         v = mi.Float(row) + dr.opaque(mi.Float, window.y0 - 0.5) + jy
-        d = mi.Vector3f(
-            (u - dr.opaque(mi.Float, intrinsics.cx)) * dr.opaque(mi.Float, 1.0 / intrinsics.fx),
-            (v - dr.opaque(mi.Float, intrinsics.cy)) * dr.opaque(mi.Float, 1.0 / intrinsics.fy),
-            1.0,
-        )
-        norm = dr.norm(d)
-        unit = d / norm
-        start = dr.opaque(mi.Float, near) * norm
+        d, norm, unit, start = _camera_rays(mi, dr, u, v, intrinsics, near)
         origin, along = unit * start, unit
         if to_scene is not None:
             m = [[dr.opaque(mi.Float, float(x)) for x in row] for row in to_scene.tolist()]
@@ -426,14 +433,7 @@ class MitsubaRayCaster:
         index = dr.arange(mi.UInt32, uv.shape[0])
         u = dr.gather(mi.Float, both, 2 * index)
         v = dr.gather(mi.Float, both, 2 * index + 1)
-        d = mi.Vector3f(
-            (u - dr.opaque(mi.Float, intrinsics.cx)) * dr.opaque(mi.Float, 1.0 / intrinsics.fx),
-            (v - dr.opaque(mi.Float, intrinsics.cy)) * dr.opaque(mi.Float, 1.0 / intrinsics.fy),
-            1.0,
-        )
-        norm = dr.norm(d)
-        unit = d / norm
-        start = dr.opaque(mi.Float, near) * norm
+        _, norm, unit, start = _camera_rays(mi, dr, u, v, intrinsics, near)
         ray = mi.Ray3f(unit * start, unit)
         ray.maxt = dr.opaque(mi.Float, far - near) * norm
         hit = self.scene.ray_intersect_preliminary(ray, coherent=False)
