@@ -76,7 +76,8 @@ CPU = torch.device("cpu")
 
 
 _DEFORMED_CACHE_SIZE = 16_384
-"""Crops whose frozen deformation stage 2 remembers (a few MB per thousand crops)."""
+"""Crops whose frozen deformation stage 2 remembers (about 25 MB per thousand crops of
+3.5k-vertex templates, keys included)."""
 
 
 def _render_device() -> torch.device:
