@@ -63,9 +63,7 @@ def _carries_derivatives(tensor: torch.Tensor) -> bool:
     """Whether reverse-mode (autograd) or forward-mode (dual tensor) derivatives are wanted."""
     if torch.is_grad_enabled() and tensor.requires_grad:
         return True
-    import torch.autograd.forward_ad as forward_ad
-
-    return forward_ad.unpack_dual(tensor).tangent is not None
+    return _has_tangent(tensor)
 
 
 def mitsuba_mesh(
@@ -161,6 +159,7 @@ class _ZeroValuedContributions(torch.autograd.Function):
 
 
 def _has_tangent(tensor: torch.Tensor) -> bool:
+    """Whether ``tensor`` carries a forward-mode (dual tensor) tangent."""
     import torch.autograd.forward_ad as forward_ad
 
     return forward_ad.unpack_dual(tensor).tangent is not None
@@ -611,7 +610,7 @@ def render_edge_sampled(
     h, w = window.height, window.width
     needs_grad = any(_carries_derivatives(v) for v in vertices)
     primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
-    # Channels: object coverage, coverage, coverage-weighted depth; (3, H*W).
+    # Rows: object coverage, coverage, coverage-weighted depth, depth; (4, H*W).
     images = primary.images.to(dtype)
     pixels, values = [], []  # zero-valued contributions that carry the derivatives
     if needs_grad and primary.pixel.numel():
@@ -641,7 +640,7 @@ def render_edge_sampled(
         else:
             obj, cover, weighted, depth = _ZeroValuedContributions.apply(value, pixel, (images,))
     else:
-        obj, cover, weighted, depth = _ZeroValuedContributions.forward(None, None, (images,))
+        obj, cover, weighted, depth = images.unbind(0)
     obj, cover, weighted, depth = (x.reshape(h, w) for x in (obj, cover, weighted, depth))
     return RenderOutput(depth, obj, cover, weighted, window)
 
