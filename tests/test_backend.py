@@ -117,3 +117,22 @@ def test_thread_count_comes_from_the_environment():
     assert result.returncode == 0, result.stderr
     assert result.stdout.split() == ["1", "1", "1"]
     assert result.stderr == ""
+
+
+def test_serial_torch_runs_one_thread_and_restores_the_count_even_on_error():
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with backend.serial_torch():
+            assert torch.get_num_threads() == 1
+            with backend.serial_torch():  # nested: still one, and the outer count kept
+                assert torch.get_num_threads() == 1
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with pytest.raises(KeyError), backend.serial_torch():
+            raise KeyError("inside")
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -18,10 +18,12 @@ Nothing is imported at ``import catpose`` time; the first call to :func:`init`,
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -40,6 +42,7 @@ __all__ = [
     "mitsuba",
     "drjit",
     "is_cuda",
+    "serial_torch",
 ]
 
 MIN_LIBLLVM_MAJOR = 16
@@ -329,3 +332,32 @@ def drjit() -> ModuleType:
 def is_cuda() -> bool:
     """Whether the selected variant runs on the GPU."""
     return init().variant.startswith("cuda")
+
+
+@contextlib.contextmanager
+def serial_torch() -> Iterator[None]:
+    """Run torch single-threaded inside the block (its thread count restored after).
+
+    For code that alternates short torch operations with Dr.Jit kernels. After a
+    parallel region, torch's OpenMP workers spin-wait for the next one; on a machine
+    with as many threads as cores they then hold the cores the next Dr.Jit kernel's
+    workers need (and Dr.Jit's the cores torch's next region needs). Measured on 2
+    cores: a 640x480 fwd+bwd render of a 2.9k-face mesh took 1.5x as long with torch at
+    2 threads as inside this block, while the operations in between are too small to
+    gain from a second thread. (A passive OpenMP wait policy for the whole process
+    fixes the render too, but slows training's networks by ~30 %.)
+
+    The setting is process-wide: torch work in other Python threads during the block
+    also runs on one thread.
+    """
+    import torch
+
+    count = torch.get_num_threads()
+    if count == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(count)

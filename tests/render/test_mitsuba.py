@@ -413,3 +413,83 @@ def test_image_assembly_backward_equals_adding_the_contributions_in_torch():
     plain = gradient(lambda v: _assembled_in_torch(v, pixel, base))
     assert torch.allclose(fast, plain, rtol=1e-12, atol=1e-12)
     assert fast.abs().sum() > 0
+
+
+def test_joined_subgraph_backward_runs_single_threaded_and_equals_plain_autograd():
+    """The renderer differentiates its derivative-carrying graph (built on detached
+    copies of the vertices) inside ``serial_torch``; the gradients must equal autograd
+    straight through the same graph, also on a second backward with retain_graph."""
+    from catpose.render.edge_sampling import _SerialSubgraph
+
+    seen = []
+
+    class Spy(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, x):
+            return x.clone()
+
+        @staticmethod
+        def backward(ctx, grad):
+            seen.append(torch.get_num_threads())
+            return grad
+
+    def graph(a, b):
+        return torch.stack((Spy.apply(a).sin().sum(0), (a * b).sum(0) ** 2))
+
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(7, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(7, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(2, 3, generator=gen, dtype=torch.float64)
+    (graph(a, b) * weights).sum().backward()
+    plain = (a.grad.clone(), b.grad.clone())
+    a.grad = b.grad = None
+    outer_threads = torch.get_num_threads()
+
+    leaves = [a.detach().requires_grad_(), b.detach().requires_grad_()]
+    joined = _SerialSubgraph.apply((graph(*leaves), leaves), a, b)
+    loss = (joined * weights).sum()
+    seen.clear()
+    loss.backward(retain_graph=True)
+    assert torch.allclose(a.grad, plain[0], rtol=1e-12) and torch.allclose(b.grad, plain[1])
+    assert seen == [1] and torch.get_num_threads() == outer_threads
+    loss.backward()  # the inner graph is kept with the node: gradients add up
+    assert torch.allclose(a.grad, 2 * plain[0], rtol=1e-12)
+
+
+def test_listed_hits_lie_on_their_faces_with_jittered_rays(box_mesh):
+    """The primary pass lists each dynamic hit's pixel, face, depth and ray direction;
+    the direction is rebuilt from the ray's index after the trace, so depth x direction
+    must land on the listed face (inside the triangle, on its plane) of the mesh, with
+    stratified jittered rays at several samples per pixel and the window offset."""
+    from catpose.render.edge_sampling import MitsubaRayCaster
+
+    v = torch.tensor(box_mesh.vertices, dtype=torch.float32)
+    f = torch.tensor(box_mesh.faces)
+    caster = MitsubaRayCaster([(v.shape[0], f.shape[0])])
+    caster.update([v], [f])
+    window = Window(12, 6, 40, 34)
+    hits = caster.primary(CAMERA, window, 4, 1e-3, 10.0, seed=5, with_hits=True)
+    assert hits.pixel.numel() > 500 and hits.pixel.dtype == torch.int64
+    assert bool((hits.direction[:, 2] == 1).all())
+    points = hits.direction * hits.depth[:, None]
+    corners = torch.tensor(box_mesh.vertices)[f[hits.face]]  # (N, 3, 3)
+    p0, p1, p2 = corners.unbind(1)
+    normal = torch.linalg.cross(p1 - p0, p2 - p0, dim=-1)
+    normal = normal / normal.norm(dim=-1, keepdim=True)
+    assert float(((points - p0) * normal).sum(-1).abs().max()) < 2e-5
+    # barycentric coordinates of the hit in its face
+    e1, e2, q = p1 - p0, p2 - p0, points - p0
+    d11, d12, d22 = (e1 * e1).sum(-1), (e1 * e2).sum(-1), (e2 * e2).sum(-1)
+    q1, q2 = (q * e1).sum(-1), (q * e2).sum(-1)
+    det = d11 * d22 - d12**2
+    beta, gamma = (d22 * q1 - d12 * q2) / det, (d11 * q2 - d12 * q1) / det
+    assert float(torch.stack((beta, gamma, 1 - beta - gamma)).min()) > -1e-4
+    # the pixel is the one the point projects into (jitter keeps it inside its pixel)
+    u = CAMERA.fx * points[:, 0] / points[:, 2] + CAMERA.cx
+    w = CAMERA.fy * points[:, 1] / points[:, 2] + CAMERA.cy
+    col = torch.floor(u + 0.5).long() - window.x0
+    row = torch.floor(w + 0.5).long() - window.y0
+    assert torch.equal(row * window.width + col, hits.pixel)
+    # coverage counts the hits: 4 rays per pixel, a quarter each
+    counted = torch.bincount(hits.pixel, minlength=window.width * window.height).double() / 4
+    assert torch.allclose(hits.object_coverage.double(), counted, atol=1e-6)

@@ -96,13 +96,22 @@ def _to_torch(values, dtype) -> torch.Tensor:
     return torch.from_numpy(values.numpy().astype(dtype, copy=True))
 
 
-def _images_to_torch(images) -> torch.Tensor:
-    """Evaluated flat Dr.Jit images as the rows of one ``(len(images), N)`` float32 tensor
-    (one copy each, straight from Dr.Jit's memory)."""
-    out = torch.empty((len(images), len(images[0])), dtype=torch.float32)
-    for row, image in zip(out.numpy(), images, strict=True):
-        np.copyto(row, image.numpy(), casting="same_kind")
-    return out
+def _shared_with_torch(values) -> torch.Tensor:
+    """An evaluated Dr.Jit array as a CPU torch tensor: its own memory through DLPack on
+    the LLVM backend (no copy; the tensor keeps the buffer alive), a host copy on CUDA."""
+    return torch.from_dlpack(values).cpu()
+
+
+def _stacked_images(images, dr, mi) -> torch.Tensor:
+    """Flat Dr.Jit images ``(P,)`` each as the rows of one ``(len(images), P)`` float32
+    torch tensor: scattered into one Dr.Jit buffer (fused into the kernel that computes
+    them) and shared with torch without a copy."""
+    count = len(images[0])
+    buffer = dr.empty(mi.Float, len(images) * count)
+    index = dr.arange(mi.UInt32, count)
+    for row, image in enumerate(images):
+        dr.scatter(buffer, image, index + dr.opaque(mi.UInt32, row * count))
+    return buffer, lambda: _shared_with_torch(buffer).view(len(images), count)
 
 
 class _ZeroValuedContributions(torch.autograd.Function):
@@ -143,6 +152,11 @@ class _ZeroValuedContributions(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_obj, g_cover, g_weighted, g_depth):
+        with backend.serial_torch():
+            return _ZeroValuedContributions._backward(ctx, g_obj, g_cover, g_weighted, g_depth)
+
+    @staticmethod
+    def _backward(ctx, g_obj, g_cover, g_weighted, g_depth):
         pixel, base = ctx.saved_tensors
         zeros = base.new_zeros(pixel.shape[0])
 
@@ -156,6 +170,31 @@ class _ZeroValuedContributions(torch.autograd.Function):
             grad_cover = grad_cover + depth_at * d_cover
             grad_weighted = grad_weighted + depth_at * d_weighted
         return torch.stack((at(g_obj), grad_cover, grad_weighted)), None, None
+
+
+class _SerialSubgraph(torch.autograd.Function):
+    """Joins a graph built on detached copies of the inputs back to the inputs.
+
+    ``forward((value, leaves), *inputs)`` returns ``value`` (computed from ``leaves``,
+    detached copies of ``inputs`` that require gradients); ``backward`` differentiates
+    ``value`` with respect to ``leaves`` inside :func:`catpose.backend.serial_torch`, so
+    every backward operation of that graph runs single-threaded, next to Dr.Jit. The
+    inner graph is kept until this node is freed (a second backward with
+    ``retain_graph=True`` works as for any graph).
+    """
+
+    @staticmethod
+    def forward(ctx, held, *inputs):
+        value, leaves = held
+        ctx.held = held
+        return value.detach()
+
+    @staticmethod
+    def backward(ctx, grad):
+        value, leaves = ctx.held
+        with backend.serial_torch():
+            found = torch.autograd.grad(value, leaves, grad, retain_graph=True, allow_unused=True)
+        return (None, *found)
 
 
 def _has_tangent(tensor: torch.Tensor) -> bool:
@@ -198,6 +237,18 @@ def _camera_rays(mi, dr, u, v, intrinsics: Intrinsics, near: float):
     )
     norm = dr.norm(d)
     return d, norm, d / norm, dr.opaque(mi.Float, near) * norm
+
+
+def _no_hits() -> tuple[torch.Tensor, ...]:
+    """The hit fields of a :class:`PrimaryPass` without hits."""
+    empty = torch.zeros(0, dtype=torch.long)
+    return (
+        empty,
+        empty,
+        empty,
+        torch.zeros(0, dtype=torch.float64),
+        torch.zeros((0, 3), dtype=torch.float64),
+    )
 
 
 class PrimaryPass(NamedTuple):
@@ -317,32 +368,9 @@ class MitsubaRayCaster:
         if not jitter and spp != 1:
             raise ValueError("rays through pixel centres need spp=1")
         mi, dr = self._mi, self._dr
-        h, w = window.height, window.width
-        count = h * w * spp
-        k = int(round(spp**0.5))
+        count = window.height * window.width * spp
         index = dr.arange(mi.UInt32, count)
-        spp_o = dr.opaque(mi.UInt32, spp)
-        pixel = index // spp_o
-        sub = index - pixel * spp_o
-        width_o = dr.opaque(mi.UInt32, w)
-        row = pixel // width_o
-        col = pixel - row * width_o
-        if jitter:
-            rng = mi.PCG32(
-                size=count, initstate=mi.UInt64(index), initseq=dr.opaque(mi.UInt64, seed)
-            )
-            jx, jy = rng.next_float32(), rng.next_float32()
-        else:
-            jx = jy = mi.Float(0.5)
-        if k * k == spp and k > 1:
-            k_o = dr.opaque(mi.UInt32, k)
-            sy = sub // k_o
-            sx = sub - sy * k_o
-            inv_k = dr.opaque(mi.Float, 1.0 / k)
-            jx, jy = (mi.Float(sx) + jx) * inv_k, (mi.Float(sy) + jy) * inv_k
-        u = mi.Float(col) + dr.opaque(mi.Float, window.x0 - 0.5) + jx
-        v = mi.Float(row) + dr.opaque(mi.Float, window.y0 - 0.5) + jy
-        d, norm, unit, start = _camera_rays(mi, dr, u, v, intrinsics, near)
+        pixel, d, norm, unit, start = self._rays(index, intrinsics, window, spp, near, seed, jitter)
         origin, along = unit * start, unit
         if to_scene is not None:
             m = [[dr.opaque(mi.Float, float(x)) for x in row] for row in to_scene.tolist()]
@@ -366,11 +394,18 @@ class MitsubaRayCaster:
         zero = mi.Float(0.0)
         inv_spp = dr.opaque(mi.Float, 1.0 / spp)
         z = dr.select(valid, (start + hit.t) / norm, zero)
+        # Per-hit values are stored only at the dynamic hits (masked writes; the rest of
+        # these arrays is never touched), to be read at the compressed ray indices.
+        per_hit = [(mi.Float, z), (mi.UInt32, hit.prim_index)] if with_hits else []
+        if with_hits and self.num_dynamic > 1:
+            per_hit.append((mi.UInt32, shape_id))
+        stored = [dr.empty(kind, count) for kind, _ in per_hit]
+        for target, (_, value) in zip(stored, per_hit, strict=True):
+            dr.scatter(target, value, index, active=is_dynamic)
+        # One kernel traces the rays; everything below reads its stored results.
+        dr.eval(z, is_dynamic, valid, *stored)
         object_hit = dr.select(is_dynamic, inv_spp, zero)
         any_hit = dr.select(valid, inv_spp, zero)
-        prim = hit.prim_index
-        # One kernel traces the rays; everything below reads its stored results.
-        dr.eval(z, object_hit, any_hit, is_dynamic, shape_id, prim)
         if spp == 1:  # one ray per pixel: the per-ray values are the pixel values (and
             sums = [object_hit, any_hit, z, z]  # the depth is the hit's z, 0 on a miss)
         else:
@@ -381,38 +416,66 @@ class MitsubaRayCaster:
             ]
             # depth = weighted / coverage where covered (the clamp as in the derivatives)
             sums.append(dr.select(sums[1] > 0, sums[2] / dr.maximum(sums[1], 1e-6), mi.Float(0.0)))
+        buffer, images = _stacked_images(sums, dr, mi)
         if not with_hits:
-            dr.eval(*sums)
-            empty = torch.zeros(0, dtype=torch.long)
-            return PrimaryPass(
-                _images_to_torch(sums),
-                empty,
-                empty,
-                empty,
-                torch.zeros(0, dtype=torch.float64),
-                torch.zeros((0, 3), dtype=torch.float64),
-            )
+            dr.eval(buffer)
+            return PrimaryPass(images(), *_no_hits())
+        dr.eval(buffer)
         chosen = dr.compress(is_dynamic)
-        picked = [
-            chosen if spp == 1 else dr.gather(mi.UInt32, pixel, chosen),  # spp 1: ray = pixel
-            dr.gather(mi.UInt32, shape_id, chosen),
-            dr.gather(mi.UInt32, prim, chosen),
-            dr.gather(mi.Float, z, chosen),
-            dr.gather(mi.Float, d.x, chosen),
-            dr.gather(mi.Float, d.y, chosen),
+        if dr.width(chosen) == 0:
+            return PrimaryPass(images(), *_no_hits())
+        hit_pixel, hit_d, *_ = self._rays(chosen, intrinsics, window, spp, near, seed, jitter)
+        picked = [hit_pixel, hit_d.x, hit_d.y]
+        picked += [
+            dr.gather(kind, target, chosen)
+            for target, (kind, _) in zip(stored, per_hit, strict=True)
         ]
-        dr.eval(*sums, *picked)
-        pix, sid, face, z_hit, dx, dy = (x.numpy() for x in picked)
-        mesh = self._lookup[torch.from_numpy(sid.astype(np.int64))]
-        directions = torch.from_numpy(np.stack([dx, dy, np.ones_like(dx)], -1).astype(np.float64))
+        dr.eval(*picked)  # the rays' directions are recomputed, not stored
+        pix, dx, dy, z_hit, face, *sid = (_shared_with_torch(x) for x in picked)
+        if sid:
+            mesh = self._lookup[sid[0].long()]
+        else:
+            mesh = torch.zeros(pix.shape[0], dtype=torch.long)
         return PrimaryPass(
-            _images_to_torch(sums),
-            torch.from_numpy(pix.astype(np.int64)),
+            images(),
+            pix.long(),
             mesh,
-            torch.from_numpy(face.astype(np.int64)),
-            torch.from_numpy(z_hit.astype(np.float64)),
-            directions,
+            face.long(),
+            z_hit.double(),
+            torch.stack((dx, dy, torch.ones_like(dx)), -1).double(),
         )
+
+    def _rays(self, index, intrinsics, window, spp, near, seed, jitter):
+        """Camera rays of ray indices ``index`` (``spp`` per window pixel, row-major):
+        ``(pixel, d, norm, unit, start)`` as :func:`_camera_rays`, with the window pixel
+        of each ray. A ray's sub-pixel position depends only on its index and ``seed``,
+        so the same rays can be rebuilt for any subset of indices."""
+        mi, dr = self._mi, self._dr
+        k = int(round(spp**0.5))
+        spp_o = dr.opaque(mi.UInt32, spp)
+        pixel = index // spp_o
+        sub = index - pixel * spp_o
+        width_o = dr.opaque(mi.UInt32, window.width)
+        row = pixel // width_o
+        col = pixel - row * width_o
+        if jitter:
+            # The stream PCG32(size, initstate=index, initseq=seed) gives lane i, seeded
+            # from the ray's index instead of its lane (the constructor adds the lane).
+            wide = mi.UInt64(index)
+            rng = mi.PCG32()
+            rng.seed(wide + wide, dr.opaque(mi.UInt64, seed) + wide)
+            jx, jy = rng.next_float32(), rng.next_float32()
+        else:
+            jx = jy = mi.Float(0.5)
+        if k * k == spp and k > 1:
+            k_o = dr.opaque(mi.UInt32, k)
+            sy = sub // k_o
+            sx = sub - sy * k_o
+            inv_k = dr.opaque(mi.Float, 1.0 / k)
+            jx, jy = (mi.Float(sx) + jx) * inv_k, (mi.Float(sy) + jy) * inv_k
+        u = mi.Float(col) + dr.opaque(mi.Float, window.x0 - 0.5) + jx
+        v = mi.Float(row) + dr.opaque(mi.Float, window.y0 - 0.5) + jy
+        return (pixel, *_camera_rays(mi, dr, u, v, intrinsics, near))
 
     def cast_pixels(
         self, uv: torch.Tensor, intrinsics: Intrinsics, near: float, far: float
@@ -507,19 +570,45 @@ def _interior_depth(
     return torch.where(ok, t, fallback.to(t.dtype))  # d_z = 1, so t is z
 
 
-_NEIGHBOUR_CACHE: dict[tuple, torch.Tensor] = {}
+class _EdgeTopology(NamedTuple):
+    """Per face array: each face's edges as ``(F, 3)`` start ``a``, end ``b`` and
+    opposite vertex ``c`` (edge ``k`` runs from vertex ``k+1`` to ``k+2``), the face
+    across each edge (clamped to 0 where there is none) and whether there is none."""
+
+    a: torch.Tensor
+    b: torch.Tensor
+    c: torch.Tensor
+    across: torch.Tensor
+    boundary: torch.Tensor
 
 
-def _cached_edge_neighbours(faces: torch.Tensor) -> torch.Tensor:
-    """:func:`edge_neighbours`, cached by the face array's contents."""
+_TOPOLOGY_CACHE: dict[tuple, _EdgeTopology] = {}
+
+
+def _edge_topology(faces: torch.Tensor) -> _EdgeTopology:
+    """:class:`_EdgeTopology` of ``faces``, cached by the face array's contents."""
     key = (tuple(faces.shape), hash(faces.numpy().tobytes()))
-    found = _NEIGHBOUR_CACHE.get(key)
+    found = _TOPOLOGY_CACHE.get(key)
     if found is None:
-        if len(_NEIGHBOUR_CACHE) > 32:
-            _NEIGHBOUR_CACHE.clear()
-        found = edge_neighbours(faces)
-        _NEIGHBOUR_CACHE[key] = found
+        if len(_TOPOLOGY_CACHE) > 32:
+            _TOPOLOGY_CACHE.clear()
+        across = edge_neighbours(faces)
+        found = _EdgeTopology(
+            faces[:, [1, 2, 0]].contiguous(),
+            faces[:, [2, 0, 1]].contiguous(),
+            faces.contiguous(),
+            across.clamp(min=0),
+            across < 0,
+        )
+        _TOPOLOGY_CACHE[key] = found
     return found
+
+
+def _project(points: torch.Tensor, intrinsics: Intrinsics) -> torch.Tensor:
+    """Pixel coordinates ``(N, 2)`` of camera-frame points ``(N, 3)`` (z > 0)."""
+    scale = points.new_tensor([intrinsics.fx, intrinsics.fy])
+    centre = points.new_tensor([intrinsics.cx, intrinsics.cy])
+    return points[:, :2] / points[:, 2:] * scale + centre
 
 
 def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
@@ -529,32 +618,21 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
     coordinates (differentiable), outward unit normals ``(N, 2)``, the screen length
     each stands for ``(N,)`` and the silhouette depth ``(N,)`` (the last three detached).
     """
+    topology = _edge_topology(f)
     with torch.no_grad():
         vd = v.detach()
-        p0, p1, p2 = (vd.index_select(0, f[:, k]) for k in range(3))
+        p0, p1, p2 = vd[f].unbind(1)
         front = (torch.linalg.cross(p1 - p0, p2 - p0, dim=-1) * (p0 + p1 + p2)).sum(-1) < 0
-        across = _cached_edge_neighbours(f)
-        boundary = across < 0
-        silhouette = boundary | (front[:, None] & ~front[across.clamp(min=0)])
-        # edge e of a face runs from its vertex e+1 to e+2, opposite vertex e
-        a = f[:, [1, 2, 0]][silhouette]
-        b = f[:, [2, 0, 1]][silhouette]
-        c = f[silhouette]
+        silhouette = topology.boundary | (front[:, None] & ~front[topology.across])
         z = vd[:, 2]
-        in_front = (z[a] > near) & (z[b] > near) & (z[c] > near)
-        a, b, c = a[in_front], b[in_front], c[in_front]
-
-    def project(points: torch.Tensor) -> torch.Tensor:  # only vertices in front of the camera
-        return torch.stack(
-            (
-                intrinsics.fx * points[:, 0] / points[:, 2] + intrinsics.cx,
-                intrinsics.fy * points[:, 1] / points[:, 2] + intrinsics.cy,
-            ),
-            -1,
-        )
-
-    with torch.no_grad():
-        sa, sb, sc = project(vd[a]), project(vd[b]), project(vd[c])
+        # Only faces with every vertex in front of the camera are projected.
+        silhouette &= (z[f] > near).all(1, keepdim=True)
+        uv = _project(vd, intrinsics)  # vertices behind the camera are never read
+        candidates = torch.nonzero(silhouette.reshape(-1), as_tuple=True)[0]
+        a = topology.a.reshape(-1)[candidates]
+        b = topology.b.reshape(-1)[candidates]
+        c = topology.c.reshape(-1)[candidates]
+        sa, sb, sc = uv[a], uv[b], uv[c]
         edge = sb - sa
         length = edge.norm(dim=-1)
         # Keep edges with a part inside the window (generous box test).
@@ -565,12 +643,13 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
             & (hi[:, 1] >= window.y0 - 1) & (lo[:, 1] <= window.y0 + window.height)
             & (length > 1e-9)
         )  # fmt: skip
-        a, b, c, sa, sb, sc, edge, length = (x[inside] for x in (a, b, c, sa, sb, sc, edge, length))
-        empty = a.shape[0] == 0
+        kept = torch.nonzero(inside, as_tuple=True)[0]
+        empty = kept.shape[0] == 0
     if empty:
         zeros = v.new_zeros((0, 2))
         return zeros, zeros.detach(), zeros[:, 0].detach(), zeros[:, 0].detach()
     with torch.no_grad():
+        a, b, sa, sc, edge, length = (x[kept] for x in (a, b, sa, sc, edge, length))
         normal = torch.stack((edge[:, 1], -edge[:, 0]), -1) / length[:, None]
         flip = ((sc - sa) * normal).sum(-1) > 0  # point away from the face's own side
         normal = torch.where(flip[:, None], -normal, normal)
@@ -583,9 +662,13 @@ def _silhouette_samples(v, f, intrinsics, window, density, near, generator):
         jitter = torch.rand(slot.shape[0], generator=generator, dtype=torch.float64)
         tau = ((slot + jitter) / counts[which].double()).clamp(0, 1).to(v.dtype)
         weight = (length.double()[which] / counts[which].double()).to(v.dtype)
-        inv_z = (1 - tau) / vd[a[which], 2] + tau / vd[b[which], 2]
-        z_fg = 1.0 / inv_z
-    s = (1 - tau)[:, None] * project(v[a[which]]) + tau[:, None] * project(v[b[which]])
+        a, b = a[which], b[which]
+        z_fg = 1.0 / ((1 - tau) / z[a] + tau / z[b])
+    # Every vertex is projected differentiably, depth clamped to the near plane so that
+    # vertices behind the camera (never read) stay finite in both passes.
+    projected = _project(torch.cat((v[:, :2], v[:, 2:].clamp(min=near)), 1), intrinsics)
+    start, end = projected.index_select(0, a), projected.index_select(0, b)
+    s = (1 - tau)[:, None] * start + tau[:, None] * end
     return s, normal[which], weight, z_fg
 
 
@@ -602,7 +685,21 @@ def render_edge_sampled(
     far: float,
     seed: int,
 ) -> RenderOutput:
-    """Render dynamic meshes (plus the caster's static geometry); see the module doc."""
+    """Render dynamic meshes (plus the caster's static geometry); see the module doc.
+
+    Torch runs single-threaded meanwhile (:func:`catpose.backend.serial_torch`): the
+    torch work between the Dr.Jit kernels is small, and idle torch workers would
+    compete with Dr.Jit's for the cores.
+    """
+    with backend.serial_torch():
+        return _render_edge_sampled(
+            caster, vertices, faces, intrinsics, window, spp, boundary, density, near, far, seed
+        )
+
+
+def _render_edge_sampled(
+    caster, vertices, faces, intrinsics, window, spp, boundary, density, near, far, seed
+) -> RenderOutput:
     generator = torch.Generator().manual_seed(int(seed))
     dtype = torch.float64 if any(v.dtype == torch.float64 for v in vertices) else torch.float32
     vertices = [v.to(dtype) for v in vertices]
@@ -610,6 +707,12 @@ def render_edge_sampled(
     h, w = window.height, window.width
     needs_grad = any(_carries_derivatives(v) for v in vertices)
     primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
+    forward_mode = any(_has_tangent(v) for v in vertices)
+    outer = vertices
+    if needs_grad and not forward_mode:
+        # The derivative-carrying graph is built on detached copies and differentiated
+        # by _SerialSubgraph, so that its backward pass also runs single-threaded.
+        vertices = [v.detach().requires_grad_() for v in vertices]
     # Rows: object coverage, coverage, coverage-weighted depth, depth; (4, H*W).
     images = primary.images.to(dtype)
     pixels, values = [], []  # zero-valued contributions that carry the derivatives
@@ -635,9 +738,10 @@ def render_edge_sampled(
         else:  # keep the outputs attached even when nothing in view depends on them
             pixel = torch.zeros(1, dtype=torch.long)
             value = (sum(v.sum() for v in vertices) * 0.0).expand(3, 1)
-        if _has_tangent(value):
+        if forward_mode:
             obj, cover, weighted, depth = _assembled_in_torch(value, pixel, images)
         else:
+            value = _SerialSubgraph.apply((value, vertices), *outer)
             obj, cover, weighted, depth = _ZeroValuedContributions.apply(value, pixel, (images,))
     else:
         obj, cover, weighted, depth = images.unbind(0)

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import torch
 
+from catpose import backend
 from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix, project
 from catpose.render.base import Window
 from catpose.render.edge_sampling import MitsubaRayCaster
@@ -184,11 +185,12 @@ def _pixel_box(vertices: torch.Tensor, intrinsics: Intrinsics) -> Window | None:
 def _cast_box(caster, box: Window, intrinsics: Intrinsics, far: float, to_scene=None):
     """One ray through each pixel centre of ``box``, in one Dr.Jit kernel: the covered
     pixels ``(P, 2)`` as (u, v) and their camera-frame hits ``(P, 3)`` float64."""
-    hits = caster.primary(
-        intrinsics, box, 1, 1e-3, far, 0, with_hits=True, jitter=False, to_scene=to_scene
-    )
-    pixels = torch.stack((box.x0 + hits.pixel % box.width, box.y0 + hits.pixel // box.width), 1)
-    return pixels, hits.direction * hits.depth[:, None]
+    with backend.serial_torch():  # torch's idle workers would compete with Dr.Jit's
+        hits = caster.primary(
+            intrinsics, box, 1, 1e-3, far, 0, with_hits=True, jitter=False, to_scene=to_scene
+        )
+        pixels = torch.stack((box.x0 + hits.pixel % box.width, box.y0 + hits.pixel // box.width), 1)
+        return pixels, hits.direction * hits.depth[:, None]
 
 
 def visible_points(
