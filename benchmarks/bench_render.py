@@ -8,7 +8,7 @@ Gradient quality: the pose gradient (tx, ty and three rotations, from the vertex
 gradient of a weighted depth sum) of a renderer at 1 spp, across seeds, against a
 high-spp reference; the error is the RMS over seeds of |g - g_ref| / |g_ref|.
 
-    .venv/bin/python benchmarks/bench_render.py [--repeats 5] [--seeds 8]
+    .venv/bin/python benchmarks/bench_render.py [--repeats 15] [--seeds 8]
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def _posed(vertices: torch.Tensor, scale: float) -> torch.Tensor:
 
 
 def _meshes():
-    """The ~2.5k-face case (the bowl template, 2688 faces, concave) and a 20k-face sphere."""
+    """The ~2.5k-face non-convex case (the bowl template, ~2.9k faces) and a 20k-face sphere."""
     bowl = template("bowl")
     sphere = trimesh.creation.icosphere(subdivisions=5)
     return {
@@ -120,7 +120,7 @@ def _pose_gradient(renderer, vertices, faces, weights, seed) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--seeds", type=int, default=8)
     args = parser.parse_args()
     info = backend.init()

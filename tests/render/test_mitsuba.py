@@ -493,3 +493,23 @@ def test_listed_hits_lie_on_their_faces_with_jittered_rays(box_mesh):
     # coverage counts the hits: 4 rays per pixel, a quarter each
     counted = torch.bincount(hits.pixel, minlength=window.width * window.height).double() / 4
     assert torch.allclose(hits.object_coverage.double(), counted, atol=1e-6)
+
+
+@pytest.mark.parametrize("width", [1, 3, 64, 640, 1920, 4093, 8192])
+def test_row_and_column_equal_integer_division(width):
+    """The primary pass splits ray indices into rows and columns with a float32 quotient
+    corrected by one; it must equal integer division everywhere, also at row ends and
+    beyond float32's exact integers."""
+    from catpose.render.edge_sampling import _row_and_column
+
+    mi, dr = backend.mitsuba(), backend.drjit()
+    ends = np.arange(1, 4000, dtype=np.int64) * width
+    pixels = np.unique(
+        np.concatenate(
+            (np.arange(20000), ends - 1, ends, ends + 1, np.arange(2**24 - 5000, 2**24 + 5000))
+        )
+    )
+    pixels = pixels[(pixels >= 0) & (pixels < 2**31)].astype(np.uint32)
+    row, col = _row_and_column(mi, dr, mi.UInt32(pixels), width)
+    assert np.array_equal(row.numpy(), pixels // width)
+    assert np.array_equal(col.numpy(), pixels % width)

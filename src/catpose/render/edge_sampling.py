@@ -239,6 +239,22 @@ def _camera_rays(mi, dr, u, v, intrinsics: Intrinsics, near: float):
     return d, norm, d / norm, dr.opaque(mi.Float, near) * norm
 
 
+def _row_and_column(mi, dr, pixel, width: int):
+    """``(pixel // width, pixel % width)`` of a UInt32 array, for an opaque ``width``.
+
+    Integer division by a run-time value is not vectorised on the CPU (about 2 ns per
+    element, a third of a 640x480 trace); the quotient is estimated in float32 instead
+    and corrected by one where the rounding put it off (exact for any ``pixel``).
+    """
+    width_o = dr.opaque(mi.UInt32, width)
+    guess = mi.Int32(dr.floor((mi.Float(pixel) + 0.5) * dr.opaque(mi.Float, 1.0 / width)))
+    rest = mi.Int32(pixel) - guess * mi.Int32(width_o)
+    low, high = rest < 0, rest >= mi.Int32(width_o)
+    row = dr.select(low, guess - 1, dr.select(high, guess + 1, guess))
+    col = dr.select(low, rest + mi.Int32(width_o), dr.select(high, rest - mi.Int32(width_o), rest))
+    return mi.UInt32(row), mi.UInt32(col)
+
+
 def _no_hits() -> tuple[torch.Tensor, ...]:
     """The hit fields of a :class:`PrimaryPass` without hits."""
     empty = torch.zeros(0, dtype=torch.long)
@@ -452,12 +468,12 @@ class MitsubaRayCaster:
         so the same rays can be rebuilt for any subset of indices."""
         mi, dr = self._mi, self._dr
         k = int(round(spp**0.5))
-        spp_o = dr.opaque(mi.UInt32, spp)
-        pixel = index // spp_o
-        sub = index - pixel * spp_o
-        width_o = dr.opaque(mi.UInt32, window.width)
-        row = pixel // width_o
-        col = pixel - row * width_o
+        if spp == 1:
+            pixel, sub = index, None
+        else:  # a literal divisor: Dr.Jit divides by multiplying
+            pixel = index // spp
+            sub = index - pixel * spp
+        row, col = _row_and_column(mi, dr, pixel, window.width)
         if jitter:
             # The stream PCG32(size, initstate=index, initseq=seed) gives lane i, seeded
             # from the ray's index instead of its lane (the constructor adds the lane).
@@ -468,9 +484,8 @@ class MitsubaRayCaster:
         else:
             jx = jy = mi.Float(0.5)
         if k * k == spp and k > 1:
-            k_o = dr.opaque(mi.UInt32, k)
-            sy = sub // k_o
-            sx = sub - sy * k_o
+            sy = sub // k
+            sx = sub - sy * k
             inv_k = dr.opaque(mi.Float, 1.0 / k)
             jx, jy = (mi.Float(sx) + jx) * inv_k, (mi.Float(sy) + jy) * inv_k
         u = mi.Float(col) + dr.opaque(mi.Float, window.x0 - 0.5) + jx
