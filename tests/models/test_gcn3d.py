@@ -91,3 +91,31 @@ def test_pooling_is_a_neighbourhood_max_with_a_seeded_subset():
         expected = torch.stack([features[0, i], *features[0, nbr[i]]]).amax(0)
         assert torch.equal(pooled[0, row], expected)
         assert torch.equal(kept_points[0, row], points[0, i])
+
+
+def test_remembered_neighbours_equal_a_fresh_search_in_any_batch(monkeypatch):
+    """Neighbour lists are remembered per cloud by content: a batch mixing remembered
+    and new clouds, a repeated call and a cloud changed in place must all give what a
+    brute-force search gives, and the memory stays within its element bound."""
+    from catpose.models import gcn3d
+
+    cache = gcn3d._NeighbourCache(capacity=3 * 512 * 10)
+    monkeypatch.setattr(gcn3d, "_NEIGHBOURS", cache)
+
+    def brute(cloud, k):
+        distances = torch.cdist(cloud, cloud)
+        distances.fill_diagonal_(math.inf)
+        return distances.topk(k, largest=False).indices.sort(-1).values
+
+    clouds = torch.cat([_cloud(512, seed) for seed in range(5)])  # 512 points: KD-tree path
+    first = neighbour_indices(clouds[:2], 10)
+    mixed = neighbour_indices(clouds[[1, 3, 0]], 10)
+    again = neighbour_indices(clouds[[1, 3, 0]], 10)
+    for got, rows in ((first, [0, 1]), (mixed, [1, 3, 0]), (again, [1, 3, 0])):
+        for out, row in zip(got, rows, strict=True):
+            assert torch.equal(out.sort(-1).values, brute(clouds[row], 10))
+    assert torch.equal(mixed, again) and mixed.dtype == torch.int64
+    assert cache._elements <= cache.capacity and len(cache._rows) == 3
+    changed = clouds[:1].clone()
+    changed[0, :100] += 0.05  # same tensor shape, other contents: searched again
+    assert torch.equal(neighbour_indices(changed, 10)[0].sort(-1).values, brute(changed[0], 10))

@@ -20,6 +20,8 @@ Layers:
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import torch
@@ -38,7 +40,42 @@ __all__ = [
     "GCN3DFeatures",
     "GCN3DEncoder",
     "upsample_nearest",
+    "NEIGHBOUR_CACHE_ELEMENTS",
 ]
+
+NEIGHBOUR_CACHE_ELEMENTS = 1 << 24
+"""Most neighbour indices :func:`neighbour_indices` remembers (int32, 64 MB): training
+encodes the same clouds (a crop's observed points, a template's vertices) every epoch."""
+
+
+class _NeighbourCache:
+    """Least-recently-used ``(N, k)`` int32 neighbour lists, by a digest of a cloud's
+    bytes, bounded by their total number of elements."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self._rows: OrderedDict[tuple, torch.Tensor] = OrderedDict()
+        self._elements = 0
+
+    def get(self, key: tuple) -> torch.Tensor | None:
+        found = self._rows.get(key)
+        if found is not None:
+            self._rows.move_to_end(key)
+        return found
+
+    def put(self, key: tuple, value: torch.Tensor) -> None:
+        self._rows[key] = value
+        self._elements += value.numel()
+        while self._elements > self.capacity and self._rows:
+            _, dropped = self._rows.popitem(last=False)
+            self._elements -= dropped.numel()
+
+    def clear(self) -> None:
+        self._rows.clear()
+        self._elements = 0
+
+
+_NEIGHBOURS = _NeighbourCache(NEIGHBOUR_CACHE_ELEMENTS)
 
 
 def neighbour_indices(points: torch.Tensor, k: int) -> torch.Tensor:
@@ -54,9 +91,28 @@ def neighbour_indices(points: torch.Tensor, k: int) -> torch.Tensor:
     n = points.shape[-2]
     if not 1 <= k < n:
         raise InputError(f"3DGCN needs 1 <= neighbours < points; got {k} neighbours of {n} points")
+    detached = points.detach()
+    if detached.device.type != "cpu":
+        return _own_neighbours(detached, k)
+    # On CPU every cloud is searched alone and remembered by its contents (the result
+    # cannot depend on the batch it first came in, nor on whether it was remembered).
+    rows = []
+    for cloud in detached.contiguous():
+        digest = hashlib.blake2b(cloud.numpy().tobytes(), digest_size=16).digest()
+        key = (n, k, str(cloud.dtype), digest)
+        found = _NEIGHBOURS.get(key)
+        if found is None:
+            found = _own_neighbours(cloud[None], k)[0].to(torch.int32)
+            _NEIGHBOURS.put(key, found)
+        rows.append(found)
+    return torch.stack(rows).long()
+
+
+def _own_neighbours(points: torch.Tensor, k: int) -> torch.Tensor:
+    """``(B, N, k)``: the ``k`` nearest points of each point but itself."""
     # the query point is its own nearest neighbour (distance 0); duplicates may tie with it,
     # which is harmless: their direction is the zero vector
-    return knn(points.detach(), points.detach(), k + 1).indices[..., 1:]
+    return knn(points, points, k + 1).indices[..., 1:]
 
 
 def neighbour_directions(points: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
