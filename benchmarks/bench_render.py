@@ -2,7 +2,9 @@
 
 The floor, measured in the same run: Mitsuba's BVH rebuild for the changed mesh
 plus one primary-ray cast of the whole frame (``ray_intersect_preliminary``,
-synchronised). Every renderer time is printed as a multiple of it.
+synchronised). Every renderer time is printed as a multiple of it (best of
+``--repeats`` each); the edge estimator's fwd+bwd is also timed alternately with the
+floor, which keeps a shared machine's drifts out of that ratio.
 
 Gradient quality: the pose gradient (tx, ty and three rotations, from the vertex
 gradient of a weighted depth sum) of a renderer at 1 spp, across seeds, against a
@@ -58,7 +60,9 @@ def _best(fn, repeats: int) -> float:
     return min(times)
 
 
-def _floor(vertices: torch.Tensor, faces: torch.Tensor, repeats: int) -> float:
+def _floor_step(vertices: torch.Tensor, faces: torch.Tensor):
+    """One floor measurement's work as a function: Mitsuba's BVH rebuild for the changed
+    mesh, then one primary ray per pixel (rays built once, outside the timing)."""
     mi, dr = backend.mitsuba(), backend.drjit()
     mesh = mi.Mesh(
         "m", vertices.shape[0], faces.shape[0], has_vertex_normals=False, has_vertex_texcoords=False
@@ -86,7 +90,36 @@ def _floor(vertices: torch.Tensor, faces: torch.Tensor, repeats: int) -> float:
         dr.eval(hit.t)
         dr.sync_thread()
 
-    return _best(run, repeats)
+    return run
+
+
+def _floor(vertices: torch.Tensor, faces: torch.Tensor, repeats: int) -> float:
+    return _best(_floor_step(vertices, faces), repeats)
+
+
+def _interleaved_ratio(vertices, faces, repeats: int) -> tuple[float, float]:
+    """The edge estimator's fwd+bwd (1 spp) over the floor, the two timed alternately
+    ``repeats`` times: (best over best, median of the per-pair ratios). Alternating keeps
+    the slow drifts of a shared VM out of the ratio."""
+    floor = _floor_step(vertices, faces)
+    renderer = MitsubaDepthRenderer(CAMERA, spp=1)
+
+    def ours():
+        leaf = vertices.clone().requires_grad_()
+        out = renderer.render(leaf, faces)
+        out.weighted_depth.sum().backward()
+        leaf.grad.sum().item()
+
+    floor(), ours()  # warm-up
+    pairs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        floor()
+        middle = time.perf_counter()
+        ours()
+        pairs.append((middle - start, time.perf_counter() - middle))
+    best = min(p[1] for p in pairs) / min(p[0] for p in pairs)
+    return best, float(np.median([p[1] / p[0] for p in pairs]))
 
 
 def _renderer_times(renderer, vertices, faces, repeats: int) -> tuple[float, float]:
@@ -152,6 +185,12 @@ def main() -> None:
                 f"{mesh_name:22s} {name:26s} {1e3 * fwd:8.1f} {1e3 * fb:11.1f} {fwd / floor:10.1f} {fb / floor:10.1f}"
             )
 
+    for mesh_name, (vertices, faces) in meshes.items():
+        best, median = _interleaved_ratio(vertices, faces, 2 * args.repeats)
+        print(
+            f"{mesh_name}: ours edge 1spp fwd+bwd / floor, timed alternately "
+            f"{2 * args.repeats} times: best/best {best:.2f}, median of pairs {median:.2f}"
+        )
     for mesh_name, (vertices, faces) in meshes.items():
         _breakdown(mesh_name, vertices, faces, args.repeats)
 

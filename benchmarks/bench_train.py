@@ -13,12 +13,13 @@ cached in ``--data``). The breakdown times the functions a step calls:
 * backward, optimiser.
 
 ``--compare-src DIR`` also runs the benchmark on another checkout's ``src`` (e.g. a
-``git worktree`` of an older commit) in a subprocess with the same data, threads and
-steps, and prints this tree's crops/s as a ratio to it: a baseline measured in the same
-run.
+``git worktree`` of an older commit) with the same data, threads and steps, and prints
+this tree's crops/s as a ratio to it: a baseline measured in the same run. The two trees
+run ``--rounds`` times alternately, each round in fresh processes, and each stage's best
+round on each side is compared (the rounds are printed too).
 
     .venv/bin/python benchmarks/bench_train.py [--recipe training/cpu.yaml] [--steps 20]
-        [--data benchmarks/.data/train] [--compare-src /tmp/old/src]
+        [--data benchmarks/.data/train] [--compare-src /tmp/old/src [--rounds 3]]
 """
 
 from __future__ import annotations
@@ -197,24 +198,54 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20, help="timed steps per stage")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--compare-src", type=Path, help="another checkout's src/ (baseline)")
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="with --compare-src: alternating rounds, best kept"
+    )
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     _generate(args.data, args.scenes)
     if args.json:  # the subprocess form used by --compare-src
         print(json.dumps(measure(args.recipe, args.data, args.steps, args.threads)))
         return
-    baseline = None
-    if args.compare_src is not None:
-        env = dict(os.environ, PYTHONPATH=str(args.compare_src.resolve()))
-        out = subprocess.run(
-            [sys.executable, __file__, "--recipe", args.recipe, "--data", str(args.data),
-             "--steps", str(args.steps), "--threads", str(args.threads), "--json"],
-            check=True, capture_output=True, text=True, env=env,
-        )  # fmt: skip
-        baseline = json.loads(out.stdout.strip().splitlines()[-1])
-        _print(baseline, f"baseline {args.compare_src}", None)
-    record = measure(args.recipe, args.data, args.steps, args.threads)
-    _print(record, "this tree", baseline)
+    if args.compare_src is None:
+        _print(measure(args.recipe, args.data, args.steps, args.threads), "this tree", None)
+        return
+    # Alternate the two trees, each in a fresh process, and keep each stage's best round:
+    # this VM's speed drifts by a quarter within minutes.
+    rounds: dict[str, list[dict]] = {"baseline": [], "this tree": []}
+    for _ in range(args.rounds):
+        rounds["baseline"].append(_measure_in_subprocess(args, args.compare_src))
+        rounds["this tree"].append(_measure_in_subprocess(args, None))
+    best = {side: _best_rounds(records) for side, records in rounds.items()}
+    for side, records in rounds.items():
+        shown = "; ".join(
+            f"{stage} " + ", ".join(f"{r[stage]['crops_per_s']:.1f}" for r in records)
+            for stage in ("deform", "register")
+        )
+        print(f"[{side}] crops/s per round: {shown}")
+    _print(best["baseline"], f"baseline {args.compare_src}, best of {args.rounds}", None)
+    _print(best["this tree"], f"this tree, best of {args.rounds}", best["baseline"])
+
+
+def _measure_in_subprocess(args, src: Path | None) -> dict:
+    """:func:`measure` in a fresh process, on ``src`` (another checkout's src/) or this tree."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = str(src.resolve())
+    out = subprocess.run(
+        [sys.executable, __file__, "--recipe", args.recipe, "--data", str(args.data),
+         "--steps", str(args.steps), "--threads", str(args.threads), "--json"],
+        check=True, capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _best_rounds(records: list[dict]) -> dict:
+    """Per stage, the round with the most crops/s."""
+    return {
+        stage: max((r[stage] for r in records), key=lambda r: r["crops_per_s"])
+        for stage in ("deform", "register")
+    }
 
 
 if __name__ == "__main__":

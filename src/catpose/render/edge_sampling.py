@@ -102,23 +102,12 @@ def _shared_with_torch(values) -> torch.Tensor:
     return torch.from_dlpack(values).cpu()
 
 
-def _stacked_images(images, dr, mi) -> torch.Tensor:
-    """Flat Dr.Jit images ``(P,)`` each as the rows of one ``(len(images), P)`` float32
-    torch tensor: scattered into one Dr.Jit buffer (fused into the kernel that computes
-    them) and shared with torch without a copy."""
-    count = len(images[0])
-    buffer = dr.empty(mi.Float, len(images) * count)
-    index = dr.arange(mi.UInt32, count)
-    for row, image in enumerate(images):
-        dr.scatter(buffer, image, index + dr.opaque(mi.UInt32, row * count))
-    return buffer, lambda: _shared_with_torch(buffer).view(len(images), count)
-
-
 class _ZeroValuedContributions(torch.autograd.Function):
     """The rendered images, with derivatives entering through zero-valued contributions.
 
-    ``forward(values (3, N), pixel (N,), (base (4, P),))`` returns ``(obj, cover,
-    weighted, depth)`` as flat ``(P,)`` images: ``base``'s rows (the contributions are zero
+    ``forward(values (3, N), pixel (N,), (base,))`` returns ``(obj, cover, weighted,
+    depth)`` as flat ``(P,)`` images: the four rows of ``base`` (a ``(4, P)`` tensor or four
+    ``(P,)`` tensors; the contributions are zero
     in value; ``depth = weighted / max(cover, 1e-6)`` where ``cover > 0``, else 0). Their
     derivatives are those of adding each column of ``values`` to its pixel of ``base``
     and forming the depth from the sum; the backward pass reads the incoming gradients at
@@ -128,20 +117,20 @@ class _ZeroValuedContributions(torch.autograd.Function):
 
     @staticmethod
     def forward(values, pixel, held):
-        (base,) = held  # in a tuple: not an input to autograd (the outputs are its views)
-        return tuple(base.unbind(0))
+        (base,) = held  # in a tuple: not an input to autograd (the outputs are its rows)
+        return tuple(row.view_as(row) for row in base)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
         _, pixel, (base,) = inputs
-        ctx.save_for_backward(pixel, base)
+        ctx.save_for_backward(pixel, base[1], base[2])
         ctx.set_materialize_grads(False)  # outputs no loss reads get no zero-filled images
 
     @staticmethod
-    def _depth_derivatives(pixel, base):
+    def _depth_derivatives(pixel, cover_image, weighted_image):
         """d depth / d weighted and d depth / d cover at ``pixel`` (as the clamped
         division and the ``where`` give them)."""
-        cover, weighted = base[1, pixel], base[2, pixel]
+        cover, weighted = cover_image[pixel], weighted_image[pixel]
         covered = cover > 0
         clamped = cover.clamp(min=1e-6)
         d_weighted = torch.where(covered, 1.0 / clamped, torch.zeros_like(cover))
@@ -157,15 +146,17 @@ class _ZeroValuedContributions(torch.autograd.Function):
 
     @staticmethod
     def _backward(ctx, g_obj, g_cover, g_weighted, g_depth):
-        pixel, base = ctx.saved_tensors
-        zeros = base.new_zeros(pixel.shape[0])
+        pixel, cover_image, weighted_image = ctx.saved_tensors
+        zeros = cover_image.new_zeros(pixel.shape[0])
 
         def at(g):
             return zeros if g is None else g.index_select(0, pixel)
 
         grad_cover, grad_weighted = at(g_cover), at(g_weighted)
         if g_depth is not None:
-            d_weighted, d_cover = _ZeroValuedContributions._depth_derivatives(pixel, base)
+            d_weighted, d_cover = _ZeroValuedContributions._depth_derivatives(
+                pixel, cover_image, weighted_image
+            )
             depth_at = g_depth.index_select(0, pixel)
             grad_cover = grad_cover + depth_at * d_cover
             grad_weighted = grad_weighted + depth_at * d_weighted
@@ -207,7 +198,7 @@ def _has_tangent(tensor: torch.Tensor) -> bool:
 def _assembled_in_torch(values, pixel, base):
     """What :class:`_ZeroValuedContributions` computes, as plain torch operations on the
     whole images (any autograd mode; forward-mode AD uses it)."""
-    obj, cover, weighted = base[:3].index_add(1, pixel, values).unbind(0)
+    obj, cover, weighted = torch.stack(tuple(base)[:3]).index_add(1, pixel, values).unbind(0)
     depth = torch.where(
         cover.detach() > 0, weighted / cover.clamp(min=1e-6), torch.zeros_like(weighted)
     )
@@ -270,14 +261,15 @@ def _no_hits() -> tuple[torch.Tensor, ...]:
 class PrimaryPass(NamedTuple):
     """Per-pixel results of the camera rays and the samples that hit dynamic meshes.
 
-    ``images`` is ``(4, H*W)`` float32: object coverage, coverage, coverage-weighted
-    depth and depth (``weighted / coverage`` where covered, else 0; also as the flat views
-    ``object_coverage``, ``coverage``, ``weighted_depth``, ``pixel_depth``); the other
+    ``images`` are four ``(H*W,)`` float32 images (Dr.Jit's memory, shared): object
+    coverage, coverage, coverage-weighted depth and depth (``weighted / coverage`` where
+    covered, else 0; also as ``object_coverage``, ``coverage``, ``weighted_depth``,
+    ``pixel_depth``); the other
     fields describe the dynamic hits: their flat pixel, mesh and face index, depth and
     ray direction (``d_z = 1``).
     """
 
-    images: torch.Tensor
+    images: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
     pixel: torch.Tensor
     mesh: torch.Tensor
     face: torch.Tensor
@@ -410,6 +402,8 @@ class MitsubaRayCaster:
         zero = mi.Float(0.0)
         inv_spp = dr.opaque(mi.Float, 1.0 / spp)
         z = dr.select(valid, (start + hit.t) / norm, zero)
+        object_hit = dr.select(is_dynamic, inv_spp, zero)
+        any_hit = dr.select(valid, inv_spp, zero)
         # Per-hit values are stored only at the dynamic hits (masked writes; the rest of
         # these arrays is never touched), to be read at the compressed ray indices.
         per_hit = [(mi.Float, z), (mi.UInt32, hit.prim_index)] if with_hits else []
@@ -418,13 +412,12 @@ class MitsubaRayCaster:
         stored = [dr.empty(kind, count) for kind, _ in per_hit]
         for target, (_, value) in zip(stored, per_hit, strict=True):
             dr.scatter(target, value, index, active=is_dynamic)
-        # One kernel traces the rays; everything below reads its stored results.
-        dr.eval(z, is_dynamic, valid, *stored)
-        object_hit = dr.select(is_dynamic, inv_spp, zero)
-        any_hit = dr.select(valid, inv_spp, zero)
         if spp == 1:  # one ray per pixel: the per-ray values are the pixel values (and
-            sums = [object_hit, any_hit, z, z]  # the depth is the hit's z, 0 on a miss)
+            # the depth is the hit's z, 0 on a miss: its own array, the same values)
+            sums = [object_hit, any_hit, z, dr.select(valid, z, zero)]
+            dr.eval(*sums, is_dynamic, *stored)  # one kernel traces and writes everything
         else:
+            dr.eval(z, object_hit, any_hit, is_dynamic, *stored)  # the tracing kernel
             sums = [
                 dr.block_sum(object_hit, spp),
                 dr.block_sum(any_hit, spp),
@@ -432,11 +425,13 @@ class MitsubaRayCaster:
             ]
             # depth = weighted / coverage where covered (the clamp as in the derivatives)
             sums.append(dr.select(sums[1] > 0, sums[2] / dr.maximum(sums[1], 1e-6), mi.Float(0.0)))
-        buffer, images = _stacked_images(sums, dr, mi)
+            dr.eval(*sums)
+
+        def images() -> tuple[torch.Tensor, ...]:
+            return tuple(_shared_with_torch(x) for x in sums)
+
         if not with_hits:
-            dr.eval(buffer)
             return PrimaryPass(images(), *_no_hits())
-        dr.eval(buffer)
         chosen = dr.compress(is_dynamic)
         if dr.width(chosen) == 0:
             return PrimaryPass(images(), *_no_hits())
@@ -718,18 +713,25 @@ def _render_edge_sampled(
     generator = torch.Generator().manual_seed(int(seed))
     dtype = torch.float64 if any(v.dtype == torch.float64 for v in vertices) else torch.float32
     vertices = [v.to(dtype) for v in vertices]
-    caster.update(vertices, faces)
     h, w = window.height, window.width
     needs_grad = any(_carries_derivatives(v) for v in vertices)
-    primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
     forward_mode = any(_has_tangent(v) for v in vertices)
     outer = vertices
     if needs_grad and not forward_mode:
         # The derivative-carrying graph is built on detached copies and differentiated
         # by _SerialSubgraph, so that its backward pass also runs single-threaded.
         vertices = [v.detach().requires_grad_() for v in vertices]
+    # The silhouette samples need no ray cast: drawn first, while torch workers that a
+    # caller's parallel operation left spinning go idle before Dr.Jit builds the BVH.
+    silhouette = None
+    if boundary and needs_grad:
+        silhouette = _silhouette_points(
+            vertices, faces, intrinsics, window, density, near, generator
+        )
+    caster.update(outer, faces)
+    primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
     # Rows: object coverage, coverage, coverage-weighted depth, depth; (4, H*W).
-    images = primary.images.to(dtype)
+    images = tuple(x.to(dtype) for x in primary.images)
     pixels, values = [], []  # zero-valued contributions that carry the derivatives
     if needs_grad and primary.pixel.numel():
         # Interior derivative: each dynamic hit's depth rebuilt from its triangle, entered
@@ -740,13 +742,10 @@ def _render_edge_sampled(
         zeros = torch.zeros_like(moving)
         pixels.append(primary.pixel)
         values.append(torch.stack((zeros, zeros, moving)))
-    if boundary and needs_grad:
-        found = _silhouette_contributions(
-            caster, vertices, faces, intrinsics, window, density, near, far, generator
-        )
-        if found is not None:
-            pixels.append(found[0])
-            values.append(found[1].to(dtype))
+    if silhouette is not None:
+        found = _silhouette_contributions(caster, silhouette, intrinsics, window, near, far)
+        pixels.append(found[0])
+        values.append(found[1].to(dtype))
     if needs_grad:
         if pixels:
             pixel, value = torch.cat(pixels), torch.cat(values, dim=1)
@@ -759,25 +758,26 @@ def _render_edge_sampled(
             value = _SerialSubgraph.apply((value, vertices), *outer)
             obj, cover, weighted, depth = _ZeroValuedContributions.apply(value, pixel, (images,))
     else:
-        obj, cover, weighted, depth = images.unbind(0)
+        obj, cover, weighted, depth = images
     obj, cover, weighted, depth = (x.reshape(h, w) for x in (obj, cover, weighted, depth))
     return RenderOutput(depth, obj, cover, weighted, window)
 
 
-def _silhouette_contributions(
-    caster, vertices, faces, intrinsics, window, density, near, far, generator
-):
-    """Edge-sampling contributions ``(pixel (N,), values (3, N))`` or None when no sample."""
+def _silhouette_points(vertices, faces, intrinsics, window, density, near, generator):
+    """:func:`_silhouette_samples` of every mesh, concatenated; None when no sample."""
     parts = [
         _silhouette_samples(v, f, intrinsics, window, density, near, generator)
         for v, f in zip(vertices, faces, strict=True)
     ]
-    s = torch.cat([p[0] for p in parts])
-    if s.shape[0] == 0:
+    if sum(p[0].shape[0] for p in parts) == 0:
         return None
-    normal = torch.cat([p[1] for p in parts])
-    weight = torch.cat([p[2] for p in parts])
-    z_fg = torch.cat([p[3] for p in parts])
+    return tuple(torch.cat([p[i] for p in parts]) for i in range(4))
+
+
+def _silhouette_contributions(caster, points, intrinsics, window, near, far):
+    """Edge-sampling contributions ``(pixel (N,), values (3, N))`` of the silhouette
+    samples ``points`` (:func:`_silhouette_points`) against the loaded scene."""
+    s, normal, weight, z_fg = points
     with torch.no_grad():
         sd = s.detach().double()
         n = sd.shape[0]
