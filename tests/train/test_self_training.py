@@ -81,7 +81,7 @@ def test_the_stage_trains_the_warmup_epochs_then_every_round():
     ("override", "message"),
     [
         ("register.self_training.threshold=1.5", "threshold must be in [0, 1]"),
-        ("register.self_training.refine=ransac", "refine must be one of none, icp, rc"),
+        ("register.self_training.refine=ransac", "refine must be one of none, icp, rc, select"),
         ("register.self_training.epochs=0", "epochs must be at least 1"),
         ("register.self_training.rounds=-1", "rounds must be at least 0"),
         ("register.self_training.lr=0", "lr must be positive"),
@@ -91,6 +91,15 @@ def test_bad_self_training_values_name_the_key(override, message):
     with pytest.raises(ConfigError) as info:
         load_config(SMOKE, [*SELF_TRAINING, override])
     assert f"register.self_training.{message}" in str(info.value)
+
+
+@pytest.mark.parametrize("refine", ["none", "icp", "rc", "select"])
+def test_every_inference_refinement_can_make_the_pseudo_poses(refine):
+    from catpose.pipeline import REFINEMENTS
+
+    assert refine in REFINEMENTS
+    config = load_config(SMOKE, [*SELF_TRAINING, f"register.self_training.refine={refine}"])
+    assert config.register.self_training.refine == refine
 
 
 def test_self_training_without_template_views_is_refused():

@@ -98,8 +98,11 @@ def _to_torch(values, dtype) -> torch.Tensor:
 
 def _shared_with_torch(values) -> torch.Tensor:
     """An evaluated Dr.Jit array as a CPU torch tensor: its own memory through DLPack on
-    the LLVM backend (no copy; the tensor keeps the buffer alive), a host copy on CUDA."""
-    return torch.from_dlpack(values).cpu()
+    the LLVM backend (no copy; the tensor keeps the buffer alive), a host copy on CUDA
+    (which a CPU-only torch could not import)."""
+    if backend.is_cuda():
+        return torch.from_numpy(values.numpy().copy())
+    return torch.from_dlpack(values)
 
 
 class _ZeroValuedContributions(torch.autograd.Function):

@@ -42,7 +42,7 @@ __all__ = [
     "round_of_epoch",
 ]
 
-PSEUDO_REFINEMENTS = ("none", "icp", "rc")
+PSEUDO_REFINEMENTS = ("none", "icp", "rc", "select")
 
 
 @dataclass
@@ -57,7 +57,7 @@ class SelfTrainingConfig:
             template-view term keeps ``template_views.weight``).
         lr: Learning rate during the rounds (constant; the schedule of the warm-up
             epochs does not continue).
-        refine: Refinement of the pseudo-poses (``none``, ``icp`` or ``rc``).
+        refine: Refinement of the pseudo-poses (``none``, ``icp``, ``rc`` or ``select``).
     """
 
     rounds: int = 0
