@@ -97,9 +97,10 @@ def test_remembered_neighbours_equal_a_fresh_search_in_any_batch(monkeypatch):
     """Neighbour lists are remembered per cloud by content: a batch mixing remembered
     and new clouds, a repeated call and a cloud changed in place must all give what a
     brute-force search gives, and the memory stays within its element bound."""
+    from catpose.cache import BoundedCache
     from catpose.models import gcn3d
 
-    cache = gcn3d._NeighbourCache(capacity=3 * 512 * 10)
+    cache = BoundedCache(3 * 512 * 10, torch.Tensor.numel)
     monkeypatch.setattr(gcn3d, "_NEIGHBOURS", cache)
 
     def brute(cloud, k):
@@ -115,7 +116,7 @@ def test_remembered_neighbours_equal_a_fresh_search_in_any_batch(monkeypatch):
         for out, row in zip(got, rows, strict=True):
             assert torch.equal(out.sort(-1).values, brute(clouds[row], 10))
     assert torch.equal(mixed, again) and mixed.dtype == torch.int64
-    assert cache._elements <= cache.capacity and len(cache._rows) == 3
+    assert cache.total <= cache.capacity and len(cache) == 3
     changed = clouds[:1].clone()
     changed[0, :100] += 0.05  # same tensor shape, other contents: searched again
     assert torch.equal(neighbour_indices(changed, 10)[0].sort(-1).values, brute(changed[0], 10))

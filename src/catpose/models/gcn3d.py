@@ -20,14 +20,13 @@ Layers:
 
 from __future__ import annotations
 
-import hashlib
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from catpose.cache import BoundedCache, content_key
 from catpose.errors import InputError
 from catpose.geometry import gather_points, knn
 
@@ -48,34 +47,7 @@ NEIGHBOUR_CACHE_ELEMENTS = 1 << 24
 encodes the same clouds (a crop's observed points, a template's vertices) every epoch."""
 
 
-class _NeighbourCache:
-    """Least-recently-used ``(N, k)`` int32 neighbour lists, by a digest of a cloud's
-    bytes, bounded by their total number of elements."""
-
-    def __init__(self, capacity: int):
-        self.capacity = capacity
-        self._rows: OrderedDict[tuple, torch.Tensor] = OrderedDict()
-        self._elements = 0
-
-    def get(self, key: tuple) -> torch.Tensor | None:
-        found = self._rows.get(key)
-        if found is not None:
-            self._rows.move_to_end(key)
-        return found
-
-    def put(self, key: tuple, value: torch.Tensor) -> None:
-        self._rows[key] = value
-        self._elements += value.numel()
-        while self._elements > self.capacity and self._rows:
-            _, dropped = self._rows.popitem(last=False)
-            self._elements -= dropped.numel()
-
-    def clear(self) -> None:
-        self._rows.clear()
-        self._elements = 0
-
-
-_NEIGHBOURS = _NeighbourCache(NEIGHBOUR_CACHE_ELEMENTS)
+_NEIGHBOURS: BoundedCache[torch.Tensor] = BoundedCache(NEIGHBOUR_CACHE_ELEMENTS, torch.Tensor.numel)
 
 
 def neighbour_indices(points: torch.Tensor, k: int) -> torch.Tensor:
@@ -97,9 +69,8 @@ def neighbour_indices(points: torch.Tensor, k: int) -> torch.Tensor:
     # On CPU every cloud is searched alone and remembered by its contents (the result
     # cannot depend on the batch it first came in, nor on whether it was remembered).
     rows = []
-    for cloud in detached.contiguous():
-        digest = hashlib.blake2b(cloud.numpy().tobytes(), digest_size=16).digest()
-        key = (n, k, str(cloud.dtype), digest)
+    for cloud in detached:
+        key = (k, content_key(cloud))
         found = _NEIGHBOURS.get(key)
         if found is None:
             found = _own_neighbours(cloud[None], k)[0].to(torch.int32)

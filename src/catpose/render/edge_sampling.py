@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from catpose import backend
+from catpose.cache import BoundedCache, content_key
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
 from catpose.render.base import RenderOutput, Window
@@ -90,10 +91,9 @@ def mitsuba_mesh(
     return shape
 
 
-def _to_torch(values, dtype) -> torch.Tensor:
-    """A torch copy of an evaluated Dr.Jit array (``.numpy()`` is a fast view; the
-    generic ``np.array`` conversion is hundreds of times slower)."""
-    return torch.from_numpy(values.numpy().astype(dtype, copy=True))
+def _to_torch(values, dtype: torch.dtype) -> torch.Tensor:
+    """An evaluated Dr.Jit array as a CPU torch tensor of ``dtype``."""
+    return _shared_with_torch(values).to(dtype)
 
 
 def _shared_with_torch(values) -> torch.Tensor:
@@ -515,8 +515,8 @@ class MitsubaRayCaster:
         z = dr.select(hit.is_valid(), (start + hit.t) / norm, dr.inf)
         shape = dr.reinterpret_array(mi.UInt32, hit.shape)
         dr.eval(z, shape)
-        z_t = _to_torch(z, np.float64)
-        shape_id = _to_torch(shape, np.int64)
+        z_t = _to_torch(z, torch.float64)
+        shape_id = _to_torch(shape, torch.int64)
         known = torch.isfinite(z_t) & (shape_id > 0) & (shape_id < self._lookup.shape[0])
         mesh = torch.where(known, self._lookup[shape_id.clamp(0, self._lookup.shape[0] - 1)], -1)
         z_t = torch.where(mesh >= 0, z_t, torch.inf)
@@ -539,9 +539,9 @@ class MitsubaRayCaster:
         hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
         shape = dr.reinterpret_array(mi.UInt32, hit.shape)
         dr.eval(hit.t, shape, hit.prim_index)
-        t = _to_torch(hit.t, np.float64)
-        shape_id = _to_torch(shape, np.int64)
-        face = _to_torch(hit.prim_index, np.int64)
+        t = _to_torch(hit.t, torch.float64)
+        shape_id = _to_torch(shape, torch.int64)
+        face = _to_torch(hit.prim_index, torch.int64)
         valid = torch.isfinite(t) & (shape_id > 0) & (shape_id < self._lookup.shape[0])
         mesh = torch.where(valid, self._lookup[shape_id.clamp(0, self._lookup.shape[0] - 1)], -1)
         valid &= mesh >= 0
@@ -595,16 +595,14 @@ class _EdgeTopology(NamedTuple):
     boundary: torch.Tensor
 
 
-_TOPOLOGY_CACHE: dict[tuple, _EdgeTopology] = {}
+_TOPOLOGY_CACHE: BoundedCache[_EdgeTopology] = BoundedCache(32)
 
 
 def _edge_topology(faces: torch.Tensor) -> _EdgeTopology:
     """:class:`_EdgeTopology` of ``faces``, cached by the face array's contents."""
-    key = (tuple(faces.shape), hash(faces.numpy().tobytes()))
+    key = content_key(faces)
     found = _TOPOLOGY_CACHE.get(key)
     if found is None:
-        if len(_TOPOLOGY_CACHE) > 32:
-            _TOPOLOGY_CACHE.clear()
         across = edge_neighbours(faces)
         found = _EdgeTopology(
             faces[:, [1, 2, 0]].contiguous(),
@@ -613,7 +611,7 @@ def _edge_topology(faces: torch.Tensor) -> _EdgeTopology:
             across.clamp(min=0),
             across < 0,
         )
-        _TOPOLOGY_CACHE[key] = found
+        _TOPOLOGY_CACHE.put(key, found)
     return found
 
 

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from catpose.cache import BoundedCache, content_key
 from catpose.errors import ConfigError
 from catpose.geometry import (
     Intrinsics,
@@ -76,8 +77,8 @@ CPU = torch.device("cpu")
 
 
 _DEFORMED_CACHE_SIZE = 16_384
-"""Crops whose frozen deformation stage 2 remembers (about 25 MB per thousand crops of
-3.5k-vertex templates, keys included)."""
+"""Crops whose frozen deformation stage 2 remembers (about 42 kB each at 3.5k-vertex
+templates)."""
 
 
 def _render_device() -> torch.device:
@@ -295,7 +296,7 @@ class RegisterStage:
         self.net: nn.Module = build_registration(config).to(device)
         self._renderers: dict[Intrinsics, ObjectCropRenderer] = {}
         self.empty_renders = 0
-        self._deformed: dict[tuple[str, bytes], torch.Tensor] = {}  # frozen DeformNet's rows
+        self._deformed: BoundedCache[torch.Tensor] = BoundedCache(_DEFORMED_CACHE_SIZE)
         self.pseudo: PseudoPoses | None = None  # the current self-training round's labels
         self._pseudo_round: int | None = None
 
@@ -397,18 +398,19 @@ class RegisterStage:
         A crop's observed points are the same every epoch and DeformNet is frozen and
         computes each row on its own, so every crop is deformed once, alone (so that its
         result does not depend on the batch it first came in, nor on where a resumed run
-        starts), and remembered, keyed by its category and the bytes of its points.
+        starts), and remembered, keyed by its category and the contents of its points.
         """
-        keys = [(category, row.detach().cpu().numpy().tobytes()) for row in points]
-        missing = [i for i, key in enumerate(keys) if key not in self._deformed]
-        if len(self._deformed) + len(missing) > _DEFORMED_CACHE_SIZE:
-            self._deformed.clear()
-            missing = list(range(len(keys)))
-        with torch.no_grad():
-            for i in missing:
-                one = vertices[i : i + 1]
-                self._deformed[keys[i]] = (one + self.deform_net(one, points[i : i + 1]))[0]
-        return torch.stack([self._deformed[key] for key in keys])
+        rows = []
+        for i, row in enumerate(points):
+            key = (category, content_key(row.cpu()))
+            found = self._deformed.get(key)
+            if found is None:
+                with torch.no_grad():
+                    one = vertices[i : i + 1]
+                    found = (one + self.deform_net(one, points[i : i + 1]))[0]
+                self._deformed.put(key, found)
+            rows.append(found)
+        return torch.stack(rows)
 
     def _groups(self, batch: dict, step: int, stream: int = 0) -> list[torch.Generator]:
         indices = batch.get("indices", list(range(batch["points"].shape[0])))

@@ -19,7 +19,6 @@ projection and point density resemble the real crop. Nothing here reads a pose l
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -27,6 +26,7 @@ from typing import NamedTuple
 import torch
 
 from catpose import backend
+from catpose.cache import BoundedCache
 from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix, project
 from catpose.render.base import Window
 from catpose.render.edge_sampling import MitsubaRayCaster
@@ -157,12 +157,12 @@ def _occlude(pixels: torch.Tensor, config: TemplateViewConfig, generator) -> tor
 
 
 _CASTERS: dict[tuple[int, int], MitsubaRayCaster] = {}
-_POSED_CASTERS: OrderedDict[Hashable, tuple[torch.Tensor, torch.Tensor, MitsubaRayCaster]] = (
-    OrderedDict()
-)
 POSED_CASTER_CACHE = 512
 """Meshes :func:`render_template_view` keeps loaded in their own frame, by ``cache_key``
 (about 0.5 MB each at 3.5k faces)."""
+_POSED_CASTERS: BoundedCache[tuple[torch.Tensor, torch.Tensor, MitsubaRayCaster]] = BoundedCache(
+    POSED_CASTER_CACHE
+)
 
 _EMPTY = (torch.zeros(0, 2, dtype=torch.long), torch.zeros(0, 3, dtype=torch.float64))
 
@@ -263,11 +263,7 @@ def visible_points_posed(
         caster = MitsubaRayCaster([(int(vertices.shape[0]), int(faces.shape[0]))])
         caster.update([vertices], [faces])
         found = (vertices.clone(), faces.clone(), caster)
-        _POSED_CASTERS[cache_key] = found
-        while len(_POSED_CASTERS) > POSED_CASTER_CACHE:
-            _POSED_CASTERS.popitem(last=False)
-    else:
-        _POSED_CASTERS.move_to_end(cache_key)
+        _POSED_CASTERS.put(cache_key, found)
     caster = found[2]
     inverse = pose.inverse()
     a = inverse.scale * inverse.rotation  # camera -> object: x' = a x + b
