@@ -20,12 +20,15 @@ from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
+    HANDLE_CATEGORIES,
     ICP_PASSES,
     TURNS,
     consistency,
+    find_handle,
     refine_with_icp,
     render_and_compare,
     select_hypothesis,
+    turned,
     visible_points,
 )
 from catpose.shapes import category_info, template
@@ -290,8 +293,19 @@ class PoseEstimator:
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
         elif self.refine == "select":
+
+            def handle_turn(pose: Similarity) -> tuple[float, Similarity] | None:
+                handle = find_handle(pose, mesh, observed.double())
+                if handle is None:
+                    return None
+                return handle.turn, turned(pose, handle.turn, handle.centre)
+
             chosen = select_hypothesis(
-                similarity, observed.double(), icp_from, TURNS.get(info.name, ())
+                similarity,
+                observed.double(),
+                icp_from,
+                TURNS.get(info.name, ()),
+                align=handle_turn if info.name in HANDLE_CATEGORIES else None,
             )
             similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
         elif self.refine == "rc":

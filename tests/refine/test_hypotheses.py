@@ -4,38 +4,27 @@ oracle: the pose the observation was ray cast from, by trimesh)."""
 
 import math
 
-import numpy as np
 import pytest
 import torch
 import trimesh
-from trimesh.ray.ray_triangle import RayMeshIntersector
 
 from catpose import backend
 from catpose.eval.baselines import UPRIGHT
-from catpose.geometry import Intrinsics, Similarity, TriangleMesh, geodesic_angle
-from catpose.refine import ICP_PASSES, refine_with_icp, select_hypothesis, turned, visible_points
+from catpose.geometry import Similarity, TriangleMesh, geodesic_angle
+from catpose.refine import (
+    ICP_PASSES,
+    find_handle,
+    refine_with_icp,
+    select_hypothesis,
+    turned,
+    visible_points,
+)
 from catpose.render.crops import crop_renderer_for
 from catpose.shapes import template
 
-CAMERA = Intrinsics(150.0, 148.0, 63.5, 47.5, 128, 96)
-
-
-def _ray_cast(mesh: TriangleMesh, pose: Similarity) -> torch.Tensor:
-    """Camera-frame points where pixel-centre rays first hit the posed mesh."""
-    posed = trimesh.Trimesh(pose.apply(mesh.vertices.double()).numpy(), mesh.faces.numpy(),
-                            process=False)  # fmt: skip
-    u, v = np.meshgrid(np.arange(CAMERA.width), np.arange(CAMERA.height))
-    rays = np.stack([(u - CAMERA.cx) / CAMERA.fx, (v - CAMERA.cy) / CAMERA.fy,
-                     np.ones(u.shape)], -1).reshape(-1, 3)  # fmt: skip
-    hits, ray_ids, _ = RayMeshIntersector(posed).intersects_location(
-        np.zeros_like(rays), rays, multiple_hits=False
-    )
-    assert len(ray_ids) > 300
-    return torch.tensor(hits)
-
 
 @pytest.fixture(scope="module")
-def case():
+def case(camera, observe):
     backend.init()
     mug = template("mug")
     mesh = TriangleMesh(mug.vertices.double(), mug.faces)
@@ -48,8 +37,8 @@ def case():
         tilt @ UPRIGHT @ turned(Similarity.identity((), torch.float64), 15.0).rotation,
         torch.tensor([0.01, 0.0, 0.55], dtype=torch.float64),
     )
-    observed = _ray_cast(mesh, truth)
-    crops = crop_renderer_for("mitsuba", CAMERA, spp=1, window=64)
+    observed = observe(mesh, truth)
+    crops = crop_renderer_for("mitsuba", camera, spp=1, window=64)
 
     def icp_from(start):
         pose, seen = start, visible_points(crops, start, mesh, observed)
@@ -76,6 +65,22 @@ def test_turned_rotates_about_the_object_up_axis():
     assert _degrees(turned(pose, 180.0), pose) == pytest.approx(180.0, abs=1e-6)
 
 
+def test_turned_about_a_centre_leaves_that_vertical_line_in_place():
+    pose = Similarity(torch.tensor(2.0, dtype=torch.float64), UPRIGHT.clone(),
+                      torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64))  # fmt: skip
+    centre = torch.tensor([0.3, 0.0, -0.1], dtype=torch.float64)
+    turn = turned(pose, 90.0, centre)
+    line = centre + torch.tensor([[0.0, -0.4, 0.0], [0.0, 0.0, 0.0], [0.0, 0.7, 0.0]],
+                                 dtype=torch.float64)  # fmt: skip
+    assert torch.allclose(turn.apply(line), pose.apply(line), atol=1e-12)
+    # a point 1 along +x of the centre goes where the point 1 along -z went
+    x, _, z = torch.eye(3, dtype=torch.float64)
+    assert torch.allclose(
+        turn.apply((centre + x)[None]), pose.apply((centre - z)[None]), atol=1e-12
+    )
+    assert torch.allclose(turn.rotation, turned(pose, 90.0).rotation, atol=1e-15)
+
+
 def test_selection_recovers_the_handle_side_icp_alone_does_not(case):
     mesh, truth, observed, icp_from = case
     wrong = turned(truth, 180.0)  # handle on the other side
@@ -92,3 +97,23 @@ def test_selection_keeps_a_right_pose(case):
     chosen = select_hypothesis(truth, observed, icp_from, (90.0, 180.0, 270.0))
     assert chosen.turn == 0.0 and _degrees(chosen.similarity, truth) < 5.0
     assert select_hypothesis(truth, observed, icp_from).scores.keys() == {0.0}
+
+
+def test_selection_aligned_by_the_handle_recovers_the_side_without_turns(case):
+    mesh, truth, observed, icp_from = case
+    wrong = turned(truth, 180.0)
+
+    def handle_turn(pose):
+        handle = find_handle(pose, mesh, observed)
+        return None if handle is None else (handle.turn, turned(pose, handle.turn, handle.centre))
+
+    chosen = select_hypothesis(wrong, observed, icp_from, (), align=handle_turn)
+    assert _degrees(chosen.similarity, truth) < 5.0
+    assert chosen.turn == pytest.approx(180.0, abs=15.0) and set(chosen.scores) == {
+        0.0,
+        chosen.turn,
+    }
+    # an align that sees nothing keeps ICP's pose
+    alone, _ = icp_from(wrong)
+    kept = select_hypothesis(wrong, observed, icp_from, (), align=lambda pose: None)
+    assert kept.turn == 0.0 and torch.allclose(kept.similarity.rotation, alone.rotation)

@@ -4,7 +4,8 @@ evaluation).
 
 - :func:`refine_with_icp` (``refine="icp"``): scaled ICP of the posed mesh's visible points.
 - :func:`select_hypothesis` (``refine="select"``): ICP from the network's pose and its
-  turns about the object's up axis, the most render-consistent kept.
+  turns about the object's up axis, the most render-consistent kept; for mugs the turn
+  that points the handle at the observed one (:func:`find_handle`).
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
   differentiable renderer.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
@@ -12,6 +13,7 @@ evaluation).
 """
 
 from catpose.refine.consistency import DEFAULT_TOLERANCE, Consistency, consistency
+from catpose.refine.handle import HANDLE_CATEGORIES, Handle, find_handle
 from catpose.refine.hypotheses import TURNS, Selection, select_hypothesis, turned
 from catpose.refine.icp import ICP_PASSES, refine_with_icp
 from catpose.refine.render_compare import RefineResult, render_and_compare
@@ -20,11 +22,14 @@ from catpose.refine.visibility import visible_points
 __all__ = [
     "Consistency",
     "DEFAULT_TOLERANCE",
+    "HANDLE_CATEGORIES",
+    "Handle",
     "ICP_PASSES",
     "RefineResult",
     "Selection",
     "TURNS",
     "consistency",
+    "find_handle",
     "refine_with_icp",
     "render_and_compare",
     "select_hypothesis",

@@ -21,11 +21,14 @@ from catpose.refine.consistency import consistency
 
 __all__ = ["TURNS", "Selection", "select_hypothesis", "turned"]
 
-TURNS: dict[str, tuple[float, ...]] = {"camera": (90.0, 180.0, 270.0), "mug": (90.0, 180.0, 270.0)}
+TURNS: dict[str, tuple[float, ...]] = {"camera": (90.0, 180.0, 270.0)}
 """Turns (degrees about the object's +y) tried besides the network's pose, per category.
-Symmetric categories need none. Laptops get none: a laptop turned by 180 deg (hinge on the
-other side, lid over the base's front) scores as well as the right pose, so selection
-picked the wrong one more often than ICP alone kept the right one."""
+Symmetric categories need none. Mugs get none: their four turned candidates scored within
+0.01-0.03 of each other (the handle is a few per cent of the points); their handle is read
+off the observation instead (:func:`catpose.refine.find_handle`). Laptops get none: a
+laptop turned by 180 deg (hinge on the other side, lid over the base's front) scores as
+well as the right pose, so selection picked the wrong one more often than ICP alone kept
+the right one."""
 
 
 class Selection(NamedTuple):
@@ -44,11 +47,17 @@ class Selection(NamedTuple):
     scores: dict[float, float]
 
 
-def turned(pose: Similarity, degrees: float) -> Similarity:
-    """``pose`` turned by ``degrees`` about the object's +y axis (through its origin, the
-    bounding-box centre): object point ``p`` goes where ``R_y(degrees) p`` went."""
-    axis = torch.tensor([0.0, math.radians(degrees), 0.0], dtype=pose.rotation.dtype)
-    return Similarity(pose.scale, pose.rotation @ axis_angle_to_matrix(axis), pose.translation)
+def turned(pose: Similarity, degrees: float, centre: torch.Tensor | None = None) -> Similarity:
+    """``pose`` turned by ``degrees`` about the object's +y axis through ``centre``
+    (``(3,)`` normalised object frame; default its origin, the bounding-box centre):
+    object point ``p`` goes where ``R_y(degrees) (p - c) + c`` went."""
+    dtype = pose.rotation.dtype
+    turn = axis_angle_to_matrix(torch.tensor([0.0, math.radians(degrees), 0.0], dtype=dtype))
+    translation = pose.translation
+    if centre is not None:
+        centre = centre.to(dtype)
+        translation = translation + pose.scale * (pose.rotation @ (centre - turn @ centre))
+    return Similarity(pose.scale, pose.rotation @ turn, translation)
 
 
 def select_hypothesis(
@@ -56,6 +65,7 @@ def select_hypothesis(
     observed: torch.Tensor,
     refine: Callable[[Similarity], tuple[Similarity, torch.Tensor]],
     turns: tuple[float, ...] = (),
+    align: Callable[[Similarity], tuple[float, Similarity] | None] | None = None,
 ) -> Selection:
     """Refine ``pose`` and its ``turns`` and keep the most render-consistent.
 
@@ -65,9 +75,14 @@ def select_hypothesis(
         refine: Maps a starting pose to ``(refined pose, its rendered visible points)``
             (e.g. ICP on the visible points, :class:`catpose.pipeline.PoseEstimator`).
         turns: Degrees about the object's +y axis tried besides ``pose``.
+        align: Given the kept refined pose, ``(turn in degrees, a new start)`` or None
+            (e.g. :func:`catpose.refine.find_handle`'s turn). The start's refinement
+            then replaces the kept pose whatever its score: ``align`` exists for what
+            the score cannot tell apart.
 
     Returns:
         The :class:`Selection`; ties keep the earlier hypothesis (the network's first).
+        An aligned pose's ``turn`` is the kept turn plus ``align``'s, modulo 360.
     """
     best, scores = None, {}
     for turn in (0.0, *turns):
@@ -77,4 +92,12 @@ def select_hypothesis(
         scores[turn] = score
         if best is None or score > best.score:
             best = Selection(refined, visible, score, turn, {})
+    aligned = None if align is None else align(best.similarity)
+    if aligned is not None:
+        turn, start = aligned
+        refined, visible = refine(start)
+        turn = (best.turn + turn) % 360.0
+        score = consistency(visible, observed, float(refined.scale)).score
+        scores[turn] = score
+        best = Selection(refined, visible, score, turn, {})
     return best._replace(scores=scores)
