@@ -54,7 +54,10 @@ DEFAULT_REFINEMENT = "select"
 at 313db12) Ours+select beats Ours+ICP at IoU50 82.2 vs 77.2, IoU75 41.1 vs 39.6, 5deg5cm
 43.7 vs 43.1 and 10deg5cm 63.7 vs 55.5 (cameras 65.1 vs 11.1), for 0.38 instead of
 0.21 s per object; the turns it tries were chosen on the training crops (cameras 30 ->
-67 %, mugs 58 -> 63 % of instances within 10deg5cm, laptops worse: none)."""
+67 %, mugs 58 -> 63 % of instances within 10deg5cm, laptops worse: none). Mugs are now
+aligned to their observed handle instead of turned (:func:`catpose.refine.find_handle`):
+on the demo's test scenes (model of 2cec590) Ours+select mug 10deg5cm 13.0 -> 40.5, all
+categories 66.0 -> 70.5, IoU75 41.9 -> 44.6, at 0.25 instead of 0.30 s per object."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
