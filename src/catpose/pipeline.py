@@ -23,12 +23,15 @@ from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
     TURNS,
+    UPRIGHT_TURNS,
     consistency,
     find_handle,
     refine_with_icp,
     render_and_compare,
     select_hypothesis,
+    support_plane,
     turned,
+    upright,
     visible_points,
 )
 from catpose.shapes import category_info, template
@@ -154,6 +157,9 @@ class PoseEstimator:
         refine: One of :data:`REFINEMENTS` (default :data:`DEFAULT_REFINEMENT`).
         renderer: Renderer name for scoring, ICP and render-and-compare (default: the
             recipe's).
+        support: Find the plane the objects stand on in the depth image
+            (:meth:`estimate`, :meth:`estimate_frame`) and keep refined poses upright on
+            it (see ``up`` in :meth:`estimate_points`).
     """
 
     def __init__(
@@ -163,18 +169,23 @@ class PoseEstimator:
         config,
         refine: str = DEFAULT_REFINEMENT,
         renderer: str | None = None,
+        support: bool = True,
     ):
         if refine not in REFINEMENTS:
             raise ConfigError(f"refine must be one of {', '.join(REFINEMENTS)}, got {refine!r}")
         self.deform_net = deform_net.eval()
         self.registration_net = registration_net.eval()
-        self.config, self.refine = config, refine
+        self.config, self.refine, self.support = config, refine, bool(support)
         self.renderer_name = renderer or config.register.render.renderer
         self._crops: dict[Intrinsics, object] = {}
 
     @classmethod
     def from_checkpoint(
-        cls, run: str | Path, refine: str = DEFAULT_REFINEMENT, renderer: str | None = None
+        cls,
+        run: str | Path,
+        refine: str = DEFAULT_REFINEMENT,
+        renderer: str | None = None,
+        support: bool = True,
     ) -> PoseEstimator:
         """Load ``RUN/register/best.ckpt`` (or a checkpoint file given directly)."""
         from catpose.train.checkpoints import load_checkpoint
@@ -200,7 +211,7 @@ class PoseEstimator:
             raise ConfigError(
                 f"{path}: checkpoint does not fit the networks of its config ({exc})"
             ) from None
-        return cls(deform, registration, config, refine, renderer)
+        return cls(deform, registration, config, refine, renderer, support)
 
     def _crop_renderer(self, intrinsics: Intrinsics):
         from catpose.render.crops import crop_renderer_for
@@ -235,6 +246,7 @@ class PoseEstimator:
         seed: int = 0,
         template_mesh: TriangleMesh | None = None,
         deform: bool = True,
+        up: torch.Tensor | None = None,
     ) -> PoseResult:
         """Estimate from ``(N, 3)`` observed camera-frame points (already masked).
 
@@ -246,6 +258,10 @@ class PoseEstimator:
             template_mesh: A template to use instead of the category's (the instance-level
                 protocol: a perturbed copy of the instance's own mesh).
             deform: False skips DeformNet (the "no deformation" ablation).
+            up: ``(3,)`` camera-frame normal of the plane the object stands on
+                (:func:`catpose.refine.support_plane`): the ICP and selection
+                refinements start from the pose turned upright and turn only about it.
+                Not used by ``refine="none"`` or ``"rc"``.
         """
         info = category_info(category)
         n = self.config.data.num_points
@@ -285,10 +301,14 @@ class PoseEstimator:
         else:  # the direct-regression ablation
             similarity = self.registration_net(mesh_points, points)[0].to(torch.float64)
 
+        axis = None if up is None or self.refine not in ("icp", "select") else up.double()
+        if axis is not None:
+            similarity = upright(similarity, axis)
+
         def icp_from(start: Similarity) -> tuple[Similarity, torch.Tensor]:
             pose, seen = start, self.visible_points(start, mesh, observed.double(), intrinsics)
             for _ in range(ICP_PASSES):  # what the camera sees changes with the pose
-                pose = refine_with_icp(pose, seen, observed.double())
+                pose = refine_with_icp(pose, seen, observed.double(), axis=axis)
                 seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
             return pose, seen
 
@@ -307,7 +327,7 @@ class PoseEstimator:
                 similarity,
                 observed.double(),
                 icp_from,
-                TURNS.get(info.name, ()),
+                (TURNS if axis is None else UPRIGHT_TURNS).get(info.name, ()),
                 align=handle_turn if info.name in HANDLE_CATEGORIES else None,
             )
             similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
@@ -348,7 +368,19 @@ class PoseEstimator:
         """
         depth, mask = _checked_images(depth, mask, intrinsics)
         observed = backproject(depth.double(), intrinsics, mask.bool())
-        return self.estimate_points(observed, intrinsics, category, seed)
+        up = self.up_direction(depth, mask.bool(), intrinsics, seed)
+        return self.estimate_points(observed, intrinsics, category, seed, up=up)
+
+    def up_direction(
+        self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
+    ) -> torch.Tensor | None:
+        """The ``(3,)`` camera-frame normal of the plane the objects stand on, found in
+        ``depth`` outside the ``objects`` mask, or None (``support`` off, a refinement
+        that does not use it, or no plane in view)."""
+        if not self.support or self.refine not in ("icp", "select"):
+            return None
+        plane = support_plane(depth, objects, intrinsics, seed=seed)
+        return None if plane is None else plane.normal
 
     def estimate_frame(
         self,
@@ -380,12 +412,16 @@ class PoseEstimator:
         if absent:
             raise InputError(f"instance id(s) {absent} are not in the mask")
         names = {i: category_info(c).name for i, c in categories.items()}
+        objects = torch.zeros_like(instance_mask, dtype=torch.bool)
+        for instance in names:
+            objects |= instance_mask == instance
+        up = self.up_direction(depth, objects, intrinsics, seed)
         poses, failures = {}, {}
         for instance in sorted(names):
             observed = backproject(depth, intrinsics, instance_mask == instance)
             try:
                 poses[instance] = self.estimate_points(
-                    observed, intrinsics, names[instance], seed + instance
+                    observed, intrinsics, names[instance], seed + instance, up=up
                 )
             except DegenerateInputError as exc:
                 failures[instance] = str(exc)

@@ -233,3 +233,16 @@ def test_reads_a_bop_scene_with_its_models_in_millimetres(dataset_dir, tmp_path)
         assert np.percentile(distance, 95) < 0.02
     with pytest.raises(ValueError, match="bop_categories"):
         ObjectCropDataset(root / "test")
+
+
+def test_support_gives_the_table_normal_the_objects_stand_on(dataset_dir):
+    """Synth scenes stand every object upright on the table: the plane found outside the
+    masks must be normal to each object's true +y (the oracle: gt.json's pose)."""
+    data = ObjectCropDataset(dataset_dir, num_points=64, ground_truth=True, support=True)
+    for i in range(len(data)):
+        item = data[i]
+        truth = Similarity.from_matrix(item["ground_truth"].sRT.double())
+        assert item["up"] is not None
+        cosine = float(item["up"] @ truth.rotation[:, 1])
+        assert cosine > np.cos(np.radians(1.0))
+    assert "up" not in ObjectCropDataset(dataset_dir, num_points=64)[0]

@@ -108,3 +108,63 @@ def test_degenerate_inputs_raise_clear_errors():
         umeyama(torch.randn(10, 3), torch.randn(9, 3))
     with pytest.raises(InputError, match="non-negative"):
         umeyama(torch.randn(10, 3), torch.randn(10, 3), -torch.ones(10))
+
+
+def _best_angle_about(axis, x, y, w, scale):
+    """Brute force: the angle about ``axis`` minimising the weighted residual (scipy)."""
+    from scipy.optimize import minimize_scalar
+
+    w = w / w.sum()
+    xc, yc = x - w @ x, y - w @ y
+
+    def cost(angle):
+        r = Rotation.from_rotvec(axis * angle).as_matrix()
+        return float((w * ((yc - scale(r) * xc @ r.T) ** 2).sum(1)).sum())
+
+    grid = np.linspace(-np.pi, np.pi, 721)
+    start = grid[int(np.argmin([cost(a) for a in grid]))]
+    return minimize_scalar(cost, bounds=(start - 0.01, start + 0.01), method="bounded").x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rotation_about_an_axis_recovers_a_known_turn_and_scale(seed):
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    src = rng.normal(size=(30, 3))
+    r = Rotation.from_rotvec(axis * rng.uniform(-3, 3)).as_matrix()
+    dst = 0.7 * src @ r.T + rng.normal(size=3)
+    fit = umeyama(torch.tensor(src), torch.tensor(dst), axis=torch.tensor(axis))
+    np.testing.assert_allclose(fit.rotation.numpy(), r, atol=1e-10)
+    np.testing.assert_allclose(float(fit.scale), 0.7, atol=1e-10)
+    np.testing.assert_allclose(fit.apply(torch.tensor(src)).numpy(), dst, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rotation_about_an_axis_is_the_best_turn_when_the_truth_is_not_one(seed):
+    rng = np.random.default_rng(seed)
+    axis = np.array([0.0, 1.0, 0.0]) + 0.3 * rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    src, w = rng.normal(size=(40, 3)), rng.uniform(0.2, 1.0, 40)
+    dst = src @ Rotation.random(random_state=seed).as_matrix().T + 0.1 * rng.normal(size=(40, 3))
+    fit = umeyama(torch.tensor(src), torch.tensor(dst), torch.tensor(w), estimate_scale=False,
+                  axis=torch.tensor(axis))  # fmt: skip
+    r = fit.rotation.numpy()
+    rotvec = Rotation.from_matrix(r).as_rotvec()
+    angle = np.linalg.norm(rotvec)
+    if angle > 1e-9:  # the fitted rotation is about the axis
+        np.testing.assert_allclose(np.abs(rotvec / angle @ axis), 1.0, atol=1e-9)
+    expected = _best_angle_about(axis, src, dst, w, lambda _: 1.0)
+    expected_r = Rotation.from_rotvec(axis * expected).as_matrix()
+    np.testing.assert_allclose(r, expected_r, atol=1e-5)
+    # the translation is the weighted least-squares one for that rotation
+    wn = w / w.sum()
+    np.testing.assert_allclose(fit.translation.numpy(), wn @ dst - r @ (wn @ src), atol=1e-9)
+
+
+def test_rotation_about_a_zero_axis_is_refused():
+    x = torch.randn(5, 3, dtype=torch.float64)
+    with pytest.raises(InputError, match="axis"):
+        umeyama(x, x, axis=torch.zeros(3, dtype=torch.float64))
+    with pytest.raises(InputError, match="axis"):
+        umeyama(x, x, axis=torch.ones(2, dtype=torch.float64))

@@ -64,9 +64,15 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         default="select",
         help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP), "
         "select (the default, the best measured: ICP from the network's pose and from its "
-        "turns about the object's up axis for mugs and cameras, the most render-consistent "
-        "kept) or rc (gradient render-and-compare through the model's renderer)",
+        "turns about the object's up axis for cameras and the handle's for mugs, the most "
+        "render-consistent kept) or rc (gradient render-and-compare through the model's renderer)",
     )
+    parser.add_argument(
+        "--no-support", action="store_true",
+        help="do not find the plane the objects stand on (by default icp and select start from "
+        "the pose turned upright on the table found outside the masks and turn only about its "
+        "normal; with no plane in view they run free)",
+    )  # fmt: skip
     parser.add_argument(
         "--mesh-dir",
         type=Path,
@@ -139,7 +145,9 @@ def run(args: argparse.Namespace) -> int:
     if assignment.skipped:
         print(f"note: {assignment.skipped_line()}", file=sys.stderr)
     backend.init()
-    estimator = PoseEstimator.from_checkpoint(args.model, refine=args.refine)
+    estimator = PoseEstimator.from_checkpoint(
+        args.model, refine=args.refine, support=not args.no_support
+    )
     frame = estimator.estimate_frame(
         torch.from_numpy(depth), torch.from_numpy(mask.astype(np.int64)), intrinsics,
         assignment.categories,

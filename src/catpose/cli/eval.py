@@ -70,6 +70,11 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "the NOCS / object-deformnet evaluate.py (gt_RTs, gt_scales, pred_RTs, pred_scales, "
         "pred_scores, ... as numpy arrays); their compute_mAP reproduces --iou-mode legacy",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-support", action="store_true",
+        help="do not find each frame's supporting plane (by default ours+icp and ours+select "
+        "start upright on it and turn only about its normal; the ICP baseline never uses it)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -130,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     evaluation = evaluate(
         args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet,
         protocol=args.protocol, cage_strength=args.cage_strength, dataset_options=options, ablation_models=ablations,
+        support=not args.no_support,
     )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))

@@ -36,6 +36,9 @@ from catpose.shapes import category_info, template
 __all__ = ["GroundTruth", "GroundTruthAccessError", "ObjectCropDataset"]
 
 
+_BACKGROUND = 255  # NOCS masks
+
+
 class GroundTruthAccessError(CatposeError, RuntimeError):
     """Ground truth was read from a dataset built without it (the training view)."""
 
@@ -105,6 +108,10 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         bop_models: BOP layout: the ``models`` folder (``obj_NNNNNN.ply`` in mm), needed
             for ground truth: poses are re-expressed for the normalised object frame
             (bounding-box centre, unit diagonal).
+        support: Items carry ``up``: the ``(3,)`` float64 camera-frame normal of the
+            frame's supporting plane (:func:`catpose.refine.support_plane`, fitted once
+            per frame outside the instance masks; outside this instance's mask for BOP),
+            or None when none is found.
 
     Items are dicts: ``points`` (N, 3) float32 camera frame, ``category``, ``class_id``,
     ``template_vertices`` / ``template_faces``, ``coarse`` ((M, 3) float32 object-frame
@@ -132,6 +139,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         coarse_points: int = 4096,
         bop_categories: dict[int, str] | None = None,
         bop_models: str | Path | None = None,
+        support: bool = False,
     ):
         self.root = Path(root)
         if not self.root.is_dir():
@@ -143,6 +151,8 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         self.num_points, self.min_pixels = int(num_points), int(min_pixels)
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
         self.coarse_points = int(coarse_points)
+        self.support = bool(support)
+        self._planes: dict[tuple[Path, str], torch.Tensor | None] = {}
         self.skipped = 0
         self._coarse_cache: dict[str, torch.Tensor] = {}
         self._truth_meshes: dict[str, object] = {}
@@ -410,7 +420,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         )
         mesh = template(item.category)
         coarse = self._coarse(item.model_key, rng)
+        extra = {"up": self._up(item, depth, mask)} if self.support else {}
         return {
+            **extra,
             "points": points[torch.from_numpy(choice)].float(),
             "category": item.category,
             "class_id": item.class_id,
@@ -423,6 +435,21 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             "bbox": torch.from_numpy(instance_bbox(mask.numpy())),
             "ground_truth": item.truth() if self.ground_truth else _Guard(),
         }
+
+    def _up(self, item: _Instance, depth: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | None:
+        """The frame's supporting-plane normal (cached per frame; BOP: per instance)."""
+        from catpose.refine.support import support_plane
+
+        key = (item.folder, item.name if item.images is None else f"{item.name}#{item.instance_id}")
+        if key not in self._planes:
+            objects = mask
+            if item.images is None:  # every instance of the frame is left out
+                objects = torch.from_numpy(
+                    read_nocs_mask(item.folder / f"{item.name}_mask.png") != _BACKGROUND
+                )
+            plane = support_plane(depth, objects, item.intrinsics)
+            self._planes[key] = None if plane is None else plane.normal
+        return self._planes[key]
 
     def _coarse(self, key: str, rng: np.random.Generator) -> torch.Tensor | None:
         """The coarse cloud of an instance (read once), subsampled to ``coarse_points``."""

@@ -164,6 +164,7 @@ def evaluate(
     cage_strength: float = 0.1,
     dataset_options: dict | None = None,
     ablation_models: dict[str, Path] | None = None,
+    support: bool = True,
 ) -> Evaluation:
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
 
@@ -172,6 +173,9 @@ def evaluate(
     ``ours[<name>]`` (the network alone) and ``ours+icp[<name>]``.
     ``dataset_options`` go to :class:`~catpose.data.ObjectCropDataset` (NOCS:
     ``gts_root``, ``models_root``, ``intrinsics``; BOP: ``bop_categories``, ``bop_models``).
+    ``support``: give the learned methods each frame's supporting-plane normal (used by
+    the ICP and selection refinements, :mod:`catpose.refine.support`); the ICP baseline
+    never uses it.
 
     Raises:
         ConfigError: an unknown method, or a learned method without ``model``.
@@ -211,8 +215,9 @@ def evaluate(
             )
         num_points = next(iter(estimators.values())).config.data.num_points
     dataset = ObjectCropDataset(
-        data, num_points=num_points, ground_truth=True, seed=0, **(dataset_options or {})
-    )
+        data, num_points=num_points, ground_truth=True, seed=0, support=support,
+        **(dataset_options or {}),
+    )  # fmt: skip
     count = min(len(dataset), max_items) if max_items else len(dataset)
     evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol)
     meshes: dict[str, object] = {}
@@ -251,6 +256,7 @@ def evaluate(
                     estimate = estimators[name].estimate_points(
                         points, item["intrinsics"], category, seed=index,
                         template_mesh=base, deform=name != "ours-nodef",
+                        up=item.get("up") if support else None,
                     )  # fmt: skip
                     mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
             except CatposeError:

@@ -20,6 +20,7 @@ from catpose.geometry.mesh import (
     uniform_laplacian,
     vertex_normals,
 )
+from catpose.geometry.plane import Plane, PlaneFit, fit_plane
 from catpose.geometry.pointcloud import (
     KNNResult,
     ball_query,
@@ -61,7 +62,7 @@ __all__ = [
     "quaternion_to_axis_angle", "axis_angle_to_matrix", "matrix_to_axis_angle",
     "rotation_6d_to_matrix", "matrix_to_rotation_6d", "rotation_about_y", "geodesic_angle",
     "y_axis_angle", "quaternion_distance", "random_quaternions", "random_rotations",
-    "Similarity", "umeyama",
+    "Similarity", "umeyama", "Plane", "PlaneFit", "fit_plane",
 ]  # fmt: skip
 
 from catpose.io.meshes import load_mesh, save_mesh  # noqa: E402 - after geometry.mesh

@@ -74,6 +74,7 @@ def icp_detailed(
     direction: Direction = "dst_to_src",
     overlap: float = 0.9,
     max_distance: float | None = None,
+    axis: torch.Tensor | None = None,
 ) -> ICPResult:
     """Align ``src`` onto ``dst`` by point-to-point ICP; see :func:`icp`."""
     check_tensor(src, "src", (3,))
@@ -135,6 +136,7 @@ def icp_detailed(
                 pair_dst[keep],
                 estimate_scale=estimate_scale,
                 check_degenerate=False,
+                axis=axis,
             )
             step = _step_size(current, updated, extent)
             current = updated
@@ -155,6 +157,7 @@ def icp(
     direction: Direction = "dst_to_src",
     overlap: float = 0.9,
     max_distance: float | None = None,
+    axis: torch.Tensor | None = None,
 ) -> Similarity:
     """Align ``src`` onto ``dst`` with point-to-point ICP.
 
@@ -179,10 +182,14 @@ def icp(
         direction: ``"dst_to_src"``, ``"src_to_dst"`` or ``"symmetric"`` matching.
         overlap: Fraction of pairs kept per iteration, in ``(0, 1]``.
         max_distance: Optional hard rejection distance (same units as the points).
+        axis: ``(3,)`` direction: every refit rotation is about it (see
+            :func:`~catpose.geometry.umeyama.umeyama`), so ``T``'s rotation is too when
+            ``init``'s is (e.g. identity).
 
     Returns:
         The :class:`Similarity` ``T`` with ``T.apply(src) ≈ dst`` (not differentiable).
     """
     return icp_detailed(
-        src, dst, init, estimate_scale, max_iterations, tolerance, direction, overlap, max_distance
-    ).similarity
+        src, dst, init, estimate_scale, max_iterations, tolerance, direction, overlap,
+        max_distance, axis,
+    ).similarity  # fmt: skip

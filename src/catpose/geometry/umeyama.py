@@ -19,6 +19,7 @@ def umeyama(
     weights: torch.Tensor | None = None,
     estimate_scale: bool = True,
     check_degenerate: bool = True,
+    axis: torch.Tensor | None = None,
 ) -> Similarity:
     """The similarity minimising ``sum_i w_i |dst_i - (s R src_i + t)|^2``.
 
@@ -37,12 +38,17 @@ def umeyama(
         check_degenerate: Raise when a batch element has fewer than 3 non-collinear
             weighted source points. Disable only when degenerate groups are expected
             and handled by the caller (their result is then meaningless).
+        axis: ``(3,)`` or ``(..., 3)`` direction: restrict ``R`` to rotations about it
+            (e.g. the support plane's normal, for objects standing on it). The angle is
+            the 2-D Procrustes solution of the centred points projected onto the plane
+            normal to ``axis``, ``s = sum w (R xc).yc / sum w |xc|^2``.
 
     Returns:
         A :class:`Similarity` with batch shape ``(...)`` in the dtype of ``src``.
 
     Raises:
-        InputError: shapes disagree, values are not finite or weights are negative.
+        InputError: shapes disagree, values are not finite, weights are negative or
+            ``axis`` is not a non-zero 3-vector.
         DegenerateInputError: fewer than 3 non-collinear points carry weight.
     """
     check_tensor(src, "src", (-1, 3))
@@ -79,6 +85,8 @@ def umeyama(
     mean_y = (w[..., None] * y).sum(-2)
     xc = x - mean_x[..., None, :]
     yc = y - mean_y[..., None, :]
+    if axis is not None:
+        return _about_axis(xc, yc, w, mean_x, mean_y, axis, estimate_scale, out_dtype)
     cov = (w[..., None] * yc).transpose(-1, -2) @ xc  # (..., 3, 3) = sum w y x^T
     u, sing, vh = torch.linalg.svd(cov)
     sign = torch.sign(torch.linalg.det(u) * torch.linalg.det(vh))
@@ -91,6 +99,54 @@ def umeyama(
         scale = (sing * fix).sum(-1) / var_x
     else:
         scale = torch.ones(rotation.shape[:-2], dtype=torch.float64, device=x.device)
+    translation = mean_y - scale[..., None] * (rotation @ mean_x[..., None])[..., 0]
+    return Similarity(scale.to(out_dtype), rotation.to(out_dtype), translation.to(out_dtype))
+
+
+def _about_axis(
+    xc: torch.Tensor,
+    yc: torch.Tensor,
+    w: torch.Tensor,
+    mean_x: torch.Tensor,
+    mean_y: torch.Tensor,
+    axis: torch.Tensor,
+    estimate_scale: bool,
+    out_dtype: torch.dtype,
+) -> Similarity:
+    """:func:`umeyama` with ``R`` a rotation about ``axis`` (normalised weights ``w``)."""
+    if not isinstance(axis, torch.Tensor) or axis.shape[-1:] != (3,):
+        got = tuple(axis.shape) if isinstance(axis, torch.Tensor) else type(axis).__name__
+        raise InputError(f"axis must be a (..., 3) tensor, got {got}")
+    check_finite(axis, "axis")
+    a = axis.to(torch.float64).to(xc.device)
+    norm = a.norm(dim=-1, keepdim=True)
+    if bool((norm <= 1e-12).any()):
+        raise InputError("axis must be a non-zero vector")
+    a = (a / norm).expand(mean_x.shape)
+    # R = cos(t) I + sin(t) [a]x + (1 - cos(t)) a a^T; the objective is linear in (cos, sin)
+    # on the parts of the points normal to a: maximise cos(t) C + sin(t) S.
+    xp = xc - (xc * a[..., None, :]).sum(-1, keepdim=True) * a[..., None, :]
+    yp = yc - (yc * a[..., None, :]).sum(-1, keepdim=True) * a[..., None, :]
+    cosine = (w * (xp * yp).sum(-1)).sum(-1)
+    sine = (w * (torch.linalg.cross(a[..., None, :].expand_as(xp), xp) * yp).sum(-1)).sum(-1)
+    angle = torch.atan2(sine, cosine)
+    c, s_ = torch.cos(angle)[..., None, None], torch.sin(angle)[..., None, None]
+    zero = torch.zeros_like(a[..., 0])
+    cross = torch.stack(
+        (
+            torch.stack((zero, -a[..., 2], a[..., 1]), -1),
+            torch.stack((a[..., 2], zero, -a[..., 0]), -1),
+            torch.stack((-a[..., 1], a[..., 0], zero), -1),
+        ),
+        -2,
+    )
+    eye = torch.eye(3, dtype=torch.float64, device=xc.device)
+    rotation = c * eye + s_ * cross + (1 - c) * (a[..., :, None] * a[..., None, :])
+    if estimate_scale:
+        rotated = xc @ rotation.transpose(-1, -2)
+        scale = (w * (rotated * yc).sum(-1)).sum(-1) / (w * (xc * xc).sum(-1)).sum(-1)
+    else:
+        scale = torch.ones(rotation.shape[:-2], dtype=torch.float64, device=xc.device)
     translation = mean_y - scale[..., None] * (rotation @ mean_x[..., None])[..., 0]
     return Similarity(scale.to(out_dtype), rotation.to(out_dtype), translation.to(out_dtype))
 

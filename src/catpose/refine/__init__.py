@@ -8,15 +8,24 @@ evaluation).
   that points the handle at the observed one (:func:`find_handle`).
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
   differentiable renderer.
+- :func:`support_plane`, :func:`upright`: the table's normal as the objects' up axis;
+  with it, both refinements start upright and rotate only about it.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
 - :func:`consistency`: the instance's ``score`` in [0, 1].
 """
 
 from catpose.refine.consistency import DEFAULT_TOLERANCE, Consistency, consistency
 from catpose.refine.handle import HANDLE_CATEGORIES, Handle, find_handle
-from catpose.refine.hypotheses import TURNS, Selection, select_hypothesis, turned
+from catpose.refine.hypotheses import (
+    TURNS,
+    UPRIGHT_TURNS,
+    Selection,
+    select_hypothesis,
+    turned,
+)
 from catpose.refine.icp import ICP_PASSES, refine_with_icp
 from catpose.refine.render_compare import RefineResult, render_and_compare
+from catpose.refine.support import SUPPORT_THRESHOLD, support_plane, upright
 from catpose.refine.visibility import visible_points
 
 __all__ = [
@@ -26,13 +35,17 @@ __all__ = [
     "Handle",
     "ICP_PASSES",
     "RefineResult",
+    "SUPPORT_THRESHOLD",
     "Selection",
     "TURNS",
+    "UPRIGHT_TURNS",
     "consistency",
     "find_handle",
     "refine_with_icp",
     "render_and_compare",
     "select_hypothesis",
+    "support_plane",
     "turned",
+    "upright",
     "visible_points",
 ]

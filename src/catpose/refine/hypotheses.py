@@ -19,7 +19,7 @@ import torch
 from catpose.geometry import Similarity, axis_angle_to_matrix
 from catpose.refine.consistency import consistency
 
-__all__ = ["TURNS", "Selection", "select_hypothesis", "turned"]
+__all__ = ["TURNS", "UPRIGHT_TURNS", "Selection", "select_hypothesis", "turned"]
 
 TURNS: dict[str, tuple[float, ...]] = {"camera": (90.0, 180.0, 270.0)}
 """Turns (degrees about the object's +y) tried besides the network's pose, per category.
@@ -29,6 +29,13 @@ off the observation instead (:func:`catpose.refine.find_handle`). Laptops get no
 laptop turned by 180 deg (hinge on the other side, lid over the base's front) scores as
 well as the right pose, so selection picked the wrong one more often than ICP alone kept
 the right one."""
+
+UPRIGHT_TURNS: dict[str, tuple[float, ...]] = {"camera": (90.0, 180.0, 270.0), "laptop": (180.0,)}
+""":data:`TURNS` when the pose is kept upright on the supporting plane
+(:mod:`catpose.refine.support`). Upright, a laptop turned by 180 deg has its lid on the
+other side of the base, and the score tells the two apart: on 30 demo-spec development
+scenes (48 laptops) laptops at 10 deg / 5 cm went 35.7 -> 52.4 % (mAP) with the half turn
+and 45.8 % with all three turns, the other categories unchanged."""
 
 
 class Selection(NamedTuple):

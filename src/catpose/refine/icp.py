@@ -24,6 +24,7 @@ def refine_with_icp(
     visible_points: torch.Tensor,
     observed_points: torch.Tensor,
     iterations: int = DEFAULT_MAX_ITERATIONS,
+    axis: torch.Tensor | None = None,
 ) -> Similarity:
     """Align the visible points of the posed mesh to the observation and apply that
     correction after ``pose``.
@@ -34,6 +35,8 @@ def refine_with_icp(
             sees (e.g. :meth:`catpose.pipeline.PoseEstimator.visible_points`).
         observed_points: ``(N, 3)`` camera-frame observed points.
         iterations: Most ICP iterations (ICP stops earlier when it converges).
+        axis: ``(3,)`` camera-frame direction the correction may only rotate about
+            (the support plane's normal, :mod:`catpose.refine.support`).
 
     Returns:
         The refined pose (``pose`` itself when fewer than 3 points are visible).
@@ -45,5 +48,6 @@ def refine_with_icp(
         observed_points.double(),
         estimate_scale=True,
         max_iterations=iterations,
+        axis=None if axis is None else axis.double(),
     )
     return correction.compose(pose.to(torch.float64))
