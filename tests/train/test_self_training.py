@@ -251,3 +251,37 @@ def test_consistency_selection_scores_true_poses_above_wrong_ones(crops, smoke_r
     assert right["val_loss"] < turned["val_loss"]
     with pytest.raises(ConfigError, match="select_by must be geo or consistency"):
         load_config(SMOKE, ["register.select_by=labels"])
+
+
+def test_upright_pseudo_poses_read_no_label_and_stand_on_the_table(
+    crops, smoke_run, tmp_path, run_cli, scrambled_copy
+):
+    """With ``support``, the pseudo-poses are kept upright on the plane found in the depth:
+    clean vs label-scrambled data give identical pseudo-poses, and each one's +y is the
+    object's true +y (the oracle: the synth labels of the clean copy)."""
+    from catpose.data import ObjectCropDataset
+    from catpose.geometry import Similarity
+
+    deform = smoke_run / "deform" / "last.ckpt"
+    common = ["train", "register", "--config", SMOKE, "--quiet", "--deform", deform,
+              "--set", "data.val_fraction=0", *_sets(SELF_TRAINING),
+              "--set", "register.self_training.support=true",
+              "--set", "register.self_training.refine=icp"]  # fmt: skip
+    scrambled = scrambled_copy(crops, tmp_path / "scrambled_data")
+    for name, data in (("clean", crops), ("scrambled", scrambled)):
+        result = run_cli(*common, "--data", data, "--out", tmp_path / name)
+        assert result.returncode == 0, result.stderr
+    config = load_config(SMOKE, ["data.val_fraction=0", "register.self_training.support=true"])
+    train, _ = training_datasets(config, crops)
+    pseudo = [load_pseudo_poses(tmp_path / n / "register" / "pseudo_round0.pt", len(train))
+              for n in ("clean", "scrambled")]  # fmt: skip
+    assert all(torch.equal(a, b) for a, b in zip(*pseudo, strict=True))
+    labelled = ObjectCropDataset(crops, config.data.num_points, config.data.min_pixels,
+                                 ground_truth=True, seed=config.seed)  # fmt: skip
+    estimated = torch.nonzero(pseudo[0].estimated).flatten().tolist()
+    assert estimated
+    for row in estimated:
+        pose = Similarity.from_matrix(pseudo[0].matrices[row])
+        truth = Similarity.from_matrix(labelled[train.indices[row]]["ground_truth"].sRT.double())
+        cosine = float(pose.rotation[:, 1] @ truth.rotation[:, 1])
+        assert cosine > np.cos(np.radians(1.5)), row

@@ -70,6 +70,7 @@ def training_datasets(
         ground_truth=False,
         seed=config.seed,
         coarse_points=d.coarse_points,
+        support=config.register.self_training.support,
     )
     wanted = set(d.categories)
     unknown = wanted - {"bottle", "bowl", "camera", "can", "laptop", "mug"}

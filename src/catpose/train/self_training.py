@@ -58,6 +58,9 @@ class SelfTrainingConfig:
         lr: Learning rate during the rounds (constant; the schedule of the warm-up
             epochs does not continue).
         refine: Refinement of the pseudo-poses (``none``, ``icp``, ``rc`` or ``select``).
+        support: Keep the refined pseudo-poses upright on each frame's supporting plane
+            (found in the depth outside the instance masks, no label;
+            :mod:`catpose.refine.support`), as inference does by default.
     """
 
     rounds: int = 0
@@ -66,6 +69,7 @@ class SelfTrainingConfig:
     weight: float = 1.0
     lr: float = 3e-4
     refine: str = "icp"
+    support: bool = False
 
     def validate(self, where: str = "register.self_training") -> None:
         """Raise :class:`~catpose.errors.ConfigError` on an inconsistent value."""
@@ -123,8 +127,8 @@ def pseudo_label(
 
     Args:
         estimator: A :class:`~catpose.pipeline.PoseEstimator` (its refinement is used).
-        dataset: The training view; its items' ``points`` ``(N, 3)``, ``intrinsics`` and
-            ``category`` are read, nothing else.
+        dataset: The training view; its items' ``points`` ``(N, 3)``, ``intrinsics``,
+            ``category`` and (when present) ``up`` are read, nothing else.
         progress: Show a tqdm bar.
         description: The bar's label.
 
@@ -141,7 +145,11 @@ def pseudo_label(
         item = dataset[index]
         try:
             result = estimator.estimate_points(
-                item["points"].double(), item["intrinsics"], item["category"], seed=index
+                item["points"].double(),
+                item["intrinsics"],
+                item["category"],
+                seed=index,
+                up=item.get("up"),
             )
         except CatposeError:  # too few points, no well-posed group: not labelled
             continue
