@@ -264,6 +264,9 @@ class PoseEstimator:
                 Not used by ``refine="none"`` or ``"rc"``.
         """
         info = category_info(category)
+        if up is not None and not (isinstance(up, torch.Tensor) and up.shape == (3,)):
+            got = tuple(up.shape) if isinstance(up, torch.Tensor) else type(up).__name__
+            raise InputError(f"up must be a (3,) tensor, got {got}")
         n = self.config.data.num_points
         if observed.shape[0] < MIN_OBSERVED_POINTS:
             raise DegenerateInputError(

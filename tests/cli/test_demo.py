@@ -130,6 +130,9 @@ def test_estimate_poses_every_instance_of_a_multi_category_frame(demo_run, tmp_p
         true_srt = np.array(truth[i]["sRT"])
         # the pose sits on its own object: within half the object's size of the truth
         assert np.linalg.norm(srt[:3, 3] - true_srt[:3, 3]) < 0.5 * truth[i]["scale"]
+        # it stands upright on the table found in the depth (the objects' true +y)
+        up, true_up = srt[:3, 1], true_srt[:3, 1]
+        assert up @ true_up / np.linalg.norm(up) / np.linalg.norm(true_up) > np.cos(np.radians(1))
         mesh = load_mesh(r["mesh"])
         extents = (mesh.vertices.amax(0) - mesh.vertices.amin(0)).numpy()
         np.testing.assert_allclose(extents, r["box_extents"], atol=1e-5)

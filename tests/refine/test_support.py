@@ -165,3 +165,13 @@ def test_an_upright_laptop_turned_half_round_is_told_apart_by_the_score(camera, 
     chosen = select_hypothesis(wrong, observed, icp_from, UPRIGHT_TURNS["laptop"])
     assert chosen.turn == 180.0
     assert _degrees(chosen.similarity.rotation, truth.rotation) < 3.0
+
+
+def test_estimate_points_refuses_an_up_that_is_not_a_3_vector():
+    from catpose.pipeline import PoseEstimator
+
+    estimator = PoseEstimator.__new__(PoseEstimator)  # the check runs before any network
+    estimator.refine, estimator.config = "icp", None
+    observed = torch.rand(200, 3, dtype=torch.float64)
+    with pytest.raises(InputError, match=r"up must be a \(3,\) tensor"):
+        estimator.estimate_points(observed, None, "mug", up=torch.ones(2))
