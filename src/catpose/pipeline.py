@@ -158,8 +158,9 @@ class PoseEstimator:
         renderer: Renderer name for scoring, ICP and render-and-compare (default: the
             recipe's).
         support: Find the plane the objects stand on in the depth image
-            (:meth:`estimate`, :meth:`estimate_frame`) and keep refined poses upright on
-            it (see ``up`` in :meth:`estimate_points`).
+            (:meth:`estimate`, :meth:`estimate_frame`) and keep poses upright on it,
+            with every refinement and without one (see ``up`` in
+            :meth:`estimate_points`).
     """
 
     def __init__(
@@ -259,9 +260,10 @@ class PoseEstimator:
                 protocol: a perturbed copy of the instance's own mesh).
             deform: False skips DeformNet (the "no deformation" ablation).
             up: ``(3,)`` camera-frame normal of the plane the object stands on
-                (:func:`catpose.refine.support_plane`): the ICP and selection
-                refinements start from the pose turned upright and turn only about it.
-                Not used by ``refine="none"`` or ``"rc"``.
+                (:func:`catpose.refine.support_plane`): the network's pose is turned
+                upright on it (the smallest rotation that takes the object's +y onto
+                ``up``; ``refine="none"`` stops there) and the refinements turn the
+                object only about it.
         """
         info = category_info(category)
         if up is not None and not (isinstance(up, torch.Tensor) and up.shape == (3,)):
@@ -304,7 +306,7 @@ class PoseEstimator:
         else:  # the direct-regression ablation
             similarity = self.registration_net(mesh_points, points)[0].to(torch.float64)
 
-        axis = None if up is None or self.refine not in ("icp", "select") else up.double()
+        axis = None if up is None else up.double()
         if axis is not None:
             similarity = upright(similarity, axis)
 
@@ -337,7 +339,12 @@ class PoseEstimator:
         elif self.refine == "rc":
             with torch.enable_grad():
                 refined = render_and_compare(
-                    similarity, mesh, observed, self._crop_renderer(intrinsics), seed=seed
+                    similarity,
+                    mesh,
+                    observed,
+                    self._crop_renderer(intrinsics),
+                    seed=seed,
+                    axis=axis,
                 )
             similarity = refined.similarity
         if self.refine in ("none", "rc"):
@@ -378,9 +385,9 @@ class PoseEstimator:
         self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
     ) -> torch.Tensor | None:
         """The ``(3,)`` camera-frame normal of the plane the objects stand on, found in
-        ``depth`` outside the ``objects`` mask, or None (``support`` off, a refinement
-        that does not use it, or no plane in view)."""
-        if not self.support or self.refine not in ("icp", "select"):
+        ``depth`` outside the ``objects`` mask, or None (``support`` off or no plane in
+        view)."""
+        if not self.support:
             return None
         plane = support_plane(depth, objects, intrinsics, seed=seed)
         return None if plane is None else plane.normal

@@ -148,3 +148,8 @@ def test_estimate_poses_every_instance_of_a_multi_category_frame(demo_run, tmp_p
              json.loads((tmp_path / "p2.json").read_text())["instances"]}  # fmt: skip
     assert again == {i: truth[i]["category"] for i in rest}
     assert f"{first} (not listed)" in err and len(err.strip().splitlines()) == 1
+    # no refinement: the network's own pose, turned upright on the table (true +y within 1 deg)
+    assert main(common + ["--meta", str(meta), "--refine", "none", "--out", str(tmp_path / "p3.json")]) == 0  # fmt: skip
+    for r in json.loads((tmp_path / "p3.json").read_text())["instances"]:
+        up, true_up = np.array(r["sRT"])[:3, 1], np.array(truth[r["instance_id"]]["sRT"])[:3, 1]
+        assert up @ true_up / np.linalg.norm(up) / np.linalg.norm(true_up) > np.cos(np.radians(1))

@@ -95,3 +95,30 @@ def test_refinement_reduces_the_pose_error(renderer):
     assert after[0] < before[0], (before, after)  # rotation (degrees)
     scale_error = abs(float(result.similarity.scale / truth.scale) - 1)
     assert scale_error < abs(float(start.scale / truth.scale) - 1), scale_error
+
+
+def test_refinement_about_an_axis_keeps_the_pose_upright_and_turns_it_back():
+    """Given the up axis, the rotation is corrected only by a turn about it: from the
+    truth turned 20 deg about the true up (scale 8 % and 1.2 cm off) the object's +y stays
+    on that axis to rounding, the turn comes back toward the truth (scipy's rotation
+    distance) and the pose explains the observation no worse than the start did (an
+    independent render and Chamfer). Only part of the turn comes back (to about 17 deg):
+    the Chamfer of the rendered points is flat in yaw on this compact camera."""
+    mesh = _fixed_mesh(Path(__file__).parent / "data" / "compact_camera.obj")
+    truth, observed, _ = _case(mesh)
+    up = truth.rotation[:, 1]
+    turn = torch.tensor(Rotation.from_rotvec(np.radians(20) * up.numpy()).as_matrix())
+    start = Similarity(truth.scale * 1.08, turn @ truth.rotation,
+                       truth.translation + torch.tensor([0.008, 0.0, -0.009], dtype=torch.float64))  # fmt: skip
+    result = render_and_compare(start, mesh, observed, _crops("mitsuba"), iterations=40, axis=up)
+    refined = result.similarity
+    np.testing.assert_allclose(refined.rotation[:, 1].numpy(), up.numpy(), atol=1e-9)
+
+    def degrees(pose):
+        relative = Rotation.from_matrix((pose.rotation @ truth.rotation.T).numpy())
+        return float(np.degrees(relative.magnitude()))
+
+    assert degrees(refined) < degrees(start) - 1.0, (degrees(start), degrees(refined))
+    before = _independent_chamfer(_rendered_points(start, mesh, seed=5), observed)
+    after = _independent_chamfer(_rendered_points(refined, mesh, seed=5), observed)
+    assert after <= 1.02 * before, (before, after)

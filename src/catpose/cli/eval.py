@@ -72,8 +72,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--no-support", action="store_true",
-        help="do not find each frame's supporting plane (by default ours+icp and ours+select "
-        "start upright on it and turn only about its normal; the ICP baseline never uses it)",
+        help="do not find each frame's supporting plane (by default the learned methods turn "
+        "the network's pose upright on it and refine only about its normal; the ICP baseline "
+        "never uses it)",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)

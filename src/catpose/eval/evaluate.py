@@ -1,7 +1,8 @@
 """Run methods over a labelled crop folder and compute the NOCS metrics.
 
 Methods: ``icp`` (the traditional baseline, no model), ``ours`` (DeformNet +
-RegistrationNet), ``ours+icp`` (ours refined by ICP on the rendered visible points),
+RegistrationNet; its pose upright on the frame's supporting plane unless ``support`` is
+off), ``ours+icp`` (ours refined by ICP on the rendered visible points),
 ``ours+select`` (ICP from ours and from its turns about the object's up axis, the most
 render-consistent kept: :func:`catpose.refine.select_hypothesis`),
 ``ours+rc`` (test-time render-and-compare with the silhouette-correct Mitsuba renderer),
@@ -173,9 +174,9 @@ def evaluate(
     ``ours[<name>]`` (the network alone) and ``ours+icp[<name>]``.
     ``dataset_options`` go to :class:`~catpose.data.ObjectCropDataset` (NOCS:
     ``gts_root``, ``models_root``, ``intrinsics``; BOP: ``bop_categories``, ``bop_models``).
-    ``support``: give the learned methods each frame's supporting-plane normal (used by
-    the ICP and selection refinements, :mod:`catpose.refine.support`); the ICP baseline
-    never uses it.
+    ``support``: give the learned methods each frame's supporting-plane normal
+    (:mod:`catpose.refine.support`: the network's pose is turned upright on it, ``ours``
+    included, and the refinements turn only about it); the ICP baseline never uses it.
 
     Raises:
         ConfigError: an unknown method, or a learned method without ``model``.

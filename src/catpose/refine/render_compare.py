@@ -5,6 +5,8 @@ against the observation: the posed mesh is rendered in the object's crop by a
 differentiable renderer, lifted to points and compared with the observed points by the
 coverage-weighted geometric-consistency Chamfer (the training loss). Stops after ``iterations`` or when
 the loss has not improved by 1 % for ``patience`` iterations; returns the best pose.
+Given the up axis (the supporting plane's normal) the rotation correction is a turn about
+it only, so an upright start stays upright.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ def render_and_compare(
     scale_lr: float = 0.01,
     patience: int = 6,
     seed: int = 0,
+    axis: torch.Tensor | None = None,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -51,23 +54,30 @@ def render_and_compare(
         rotation_lr, translation_lr, scale_lr: Step sizes (radians, metres, log-scale).
         patience: Steps without a 1 % improvement before stopping.
         seed: Monte Carlo seed of the renders.
+        axis: ``(3,)`` camera-frame direction: the rotation is corrected only by a turn
+            about it (through the object's origin); None corrects it freely.
     """
     pose = pose.to(torch.float64)
     observed = observed.double()
     renderer, camera, window = crop_renderer.prepare(observed)
     vertices, faces = mesh.vertices.double(), mesh.faces
-    omega = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    if axis is not None:  # the turn's axis in the object frame, where the correction acts
+        local_axis = pose.rotation.T @ (axis.double() / axis.double().norm())
+        angle = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    else:
+        angle = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     shift = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     log_scale = torch.zeros((), dtype=torch.float64, requires_grad=True)
     optimizer = torch.optim.Adam(
         [
-            {"params": [omega], "lr": rotation_lr},
+            {"params": [angle], "lr": rotation_lr},
             {"params": [shift], "lr": translation_lr},
             {"params": [log_scale], "lr": scale_lr},
         ]
     )
 
     def current() -> Similarity:
+        omega = angle * local_axis if axis is not None else angle
         rotation = pose.rotation @ axis_angle_to_matrix(omega)
         return Similarity(pose.scale * torch.exp(log_scale), rotation, pose.translation + shift)
 
