@@ -122,3 +122,13 @@ def test_refinement_about_an_axis_keeps_the_pose_upright_and_turns_it_back():
     before = _independent_chamfer(_rendered_points(start, mesh, seed=5), observed)
     after = _independent_chamfer(_rendered_points(refined, mesh, seed=5), observed)
     assert after <= 1.02 * before, (before, after)
+
+
+@pytest.mark.parametrize("axis", [torch.zeros(3), torch.ones(2)])
+def test_refinement_refuses_an_axis_that_is_not_a_direction(axis):
+    from catpose.errors import InputError
+
+    mesh = _fixed_mesh(Path(__file__).parent / "data" / "compact_camera.obj")
+    truth, observed, start = _case(mesh)
+    with pytest.raises(InputError, match="axis must be a non-zero"):
+        render_and_compare(start, mesh, observed, _crops("mitsuba"), axis=axis)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
+from catpose.errors import InputError
 from catpose.geometry import Similarity, TriangleMesh, axis_angle_to_matrix
 from catpose.losses import geometric_consistency_loss
 
@@ -56,7 +57,12 @@ def render_and_compare(
         seed: Monte Carlo seed of the renders.
         axis: ``(3,)`` camera-frame direction: the rotation is corrected only by a turn
             about it (through the object's origin); None corrects it freely.
+
+    Raises:
+        InputError: ``axis`` is not a non-zero ``(3,)`` vector.
     """
+    if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
+        raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
     pose = pose.to(torch.float64)
     observed = observed.double()
     renderer, camera, window = crop_renderer.prepare(observed)
