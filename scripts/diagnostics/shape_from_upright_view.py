@@ -40,9 +40,9 @@ import torch
 
 from catpose.data.crops import ObjectCropDataset
 from catpose.eval.shape_metrics import shape_chamfer
-from catpose.geometry import TriangleMesh, chamfer_distance, sample_surface
-from catpose.losses import mesh_laplacian_loss, normal_consistency
+from catpose.geometry import TriangleMesh
 from catpose.train.stages import _Templates
+from coarse_fits import fit_template_offsets
 
 torch.set_num_threads(2)
 p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -123,29 +123,15 @@ if not offsets_path.is_file():
     fits = {}
     for c in sorted({c for c, _ in coarse}):
         keys = sorted(k for cc, k in coarse if cc == c)
-        tpl = T.get(c)
-        V, F = tpl["vertices"], tpl["faces"]
         C = torch.stack(
             [
                 coarse[(c, k)][torch.randperm(len(coarse[(c, k)]), generator=gen)[:2048]]
                 for k in keys
             ]
         )
-        Vb = V[None].expand(len(C), -1, -1)
-        D = torch.zeros_like(Vb, requires_grad=True)
-        opt = torch.optim.Adam([D], lr=2e-3)
-        for _ in range(200):
-            d = Vb + D
-            loss = len(C) * (
-                3 * chamfer_distance(sample_surface(d, F, 1024, gen), C).mean()
-                + 0.1 * mesh_laplacian_loss(Vb, d, F, tpl["laplacian"]).mean()
-                + 0.01 * normal_consistency(d, F, tpl["adjacency"]).mean()
-            )
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        offsets = fit_template_offsets(T.get(c), C, 200, gen)
         fits[c + "|keys"] = np.array(keys)
-        fits[c] = D.detach().numpy()
+        fits[c] = offsets
         print(f"fitted {len(C)} {c} ({time.time() - t0:.0f}s)", flush=True)
     np.savez(offsets_path, **fits)
 off = np.load(offsets_path)

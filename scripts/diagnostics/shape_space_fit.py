@@ -43,13 +43,12 @@ from catpose.geometry import (
     Similarity,
     TriangleMesh,
     axis_angle_to_matrix,
-    chamfer_distance,
     nearest_neighbors,
     sample_surface,
 )
-from catpose.losses import mesh_laplacian_loss, normal_consistency
 from catpose.pipeline import PoseEstimator
 from catpose.train.stages import _Templates
+from coarse_fits import fit_template_offsets
 
 p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 p.add_argument("--train", required=True)
@@ -81,22 +80,8 @@ if not Path(a.offsets).is_file():
         clouds[item["category"]].append(cloud[torch.randperm(len(cloud), generator=gen)[:2048]])
     fits = {}
     for c, cl in clouds.items():
-        tpl = T.get(c)
-        V, F, C = tpl["vertices"], tpl["faces"], torch.stack(cl)
-        Vb = V[None].expand(len(C), -1, -1)
-        D = torch.zeros_like(Vb, requires_grad=True)
-        opt = torch.optim.Adam([D], lr=2e-3)
-        for _ in range(a.fit_steps):
-            d = Vb + D
-            loss = len(C) * (
-                3 * chamfer_distance(sample_surface(d, F, 1024, gen), C).mean()
-                + 0.1 * mesh_laplacian_loss(Vb, d, F, tpl["laplacian"]).mean()
-                + 0.01 * normal_consistency(d, F, tpl["adjacency"]).mean()
-            )
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        fits[c] = D.detach().numpy()
+        C = torch.stack(cl)
+        fits[c] = fit_template_offsets(T.get(c), C, a.fit_steps, gen)
         print(f"fitted {len(C)} {c} coarse clouds ({time.time() - t0:.0f}s)", flush=True)
     np.savez(a.offsets, **fits)
 

@@ -6,6 +6,7 @@ import torch
 
 from catpose.errors import DegenerateInputError, InputError
 from catpose.geometry._checks import check_finite, check_tensor
+from catpose.geometry.rotation import axis_angle_to_matrix
 from catpose.geometry.similarity import Similarity
 
 __all__ = ["umeyama"]
@@ -129,19 +130,7 @@ def _about_axis(
     yp = yc - (yc * a[..., None, :]).sum(-1, keepdim=True) * a[..., None, :]
     cosine = (w * (xp * yp).sum(-1)).sum(-1)
     sine = (w * (torch.linalg.cross(a[..., None, :].expand_as(xp), xp) * yp).sum(-1)).sum(-1)
-    angle = torch.atan2(sine, cosine)
-    c, s_ = torch.cos(angle)[..., None, None], torch.sin(angle)[..., None, None]
-    zero = torch.zeros_like(a[..., 0])
-    cross = torch.stack(
-        (
-            torch.stack((zero, -a[..., 2], a[..., 1]), -1),
-            torch.stack((a[..., 2], zero, -a[..., 0]), -1),
-            torch.stack((-a[..., 1], a[..., 0], zero), -1),
-        ),
-        -2,
-    )
-    eye = torch.eye(3, dtype=torch.float64, device=xc.device)
-    rotation = c * eye + s_ * cross + (1 - c) * (a[..., :, None] * a[..., None, :])
+    rotation = axis_angle_to_matrix(a * torch.atan2(sine, cosine)[..., None])
     if estimate_scale:
         rotated = xc @ rotation.transpose(-1, -2)
         scale = (w * (rotated * yc).sum(-1)).sum(-1) / (w * (xc * xc).sum(-1)).sum(-1)

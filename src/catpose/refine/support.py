@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 
 from catpose.errors import DegenerateInputError, InputError
-from catpose.geometry import Intrinsics, Similarity, backproject
+from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix, backproject
 from catpose.geometry.plane import Plane, fit_plane
 
 __all__ = ["SUPPORT_THRESHOLD", "support_plane", "upright"]
@@ -82,25 +82,13 @@ def upright(pose: Similarity, up: torch.Tensor) -> Similarity:
     """
     if not isinstance(up, torch.Tensor) or up.shape != (3,) or not bool(up.norm() > 0):
         raise InputError(f"up must be a non-zero (3,) tensor, got {up!r}")
-    dtype = pose.rotation.dtype
-    u = (up / up.norm()).to(dtype)
+    u = (up / up.norm()).to(pose.rotation.dtype)
     y = pose.rotation[:, 1]
     axis = torch.linalg.cross(y, u)
     sine, cosine = axis.norm(), torch.dot(y, u)
     if float(sine) < 1e-12:
         if float(cosine) > 0:
             return pose
-        # upside down: half a turn about the object's x axis
-        axis, sine = pose.rotation[:, 0], torch.zeros((), dtype=dtype)
-        cosine = -torch.ones((), dtype=dtype)
-    k = axis / axis.norm()
-    zero = torch.zeros((), dtype=dtype)
-    cross = torch.stack(
-        (
-            torch.stack((zero, -k[2], k[1])),
-            torch.stack((k[2], zero, -k[0])),
-            torch.stack((-k[1], k[0], zero)),
-        )
-    )
-    turn = torch.eye(3, dtype=dtype) + sine * cross + (1 - cosine) * (cross @ cross)
+        axis = pose.rotation[:, 0]  # upside down: half a turn about the object's x axis
+    turn = axis_angle_to_matrix(axis / axis.norm() * torch.atan2(sine, cosine))
     return Similarity(pose.scale, turn @ pose.rotation, pose.translation)
