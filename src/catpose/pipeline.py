@@ -23,9 +23,12 @@ from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
     TURNS,
+    PixelObservation,
     UPRIGHT_TURNS,
     consistency,
     find_handle,
+    pixel_observation,
+    points_observation,
     refine_with_icp,
     render_and_compare,
     select_hypothesis,
@@ -49,18 +52,20 @@ __all__ = [
 REFINEMENTS = ("none", "icp", "select", "rc")
 """Refinements after registration (all in :mod:`catpose.refine`): none, ICP on the
 rendered visible points (Ours+ICP), render-verified selection among ICP runs from the
-network's pose and its turns about the object's up axis (Ours+select), and gradient
-render-and-compare with the estimator's renderer."""
+network's pose and its turns about the object's up axis (Ours+select), and
+render-and-compare (Ours+rc): selection's kept hypothesis refined by Adam through the
+estimator's differentiable renderer on the per-pixel objective
+(:func:`catpose.refine.pixel_loss`: robust depth residual, silhouette against the
+observed mask, occluders skipped), kept when it is at least as render-consistent."""
 
-DEFAULT_REFINEMENT = "select"
-"""The measured best: on the demo's 78 held-out test instances (mAP %, model of the demo
-at 313db12) Ours+select beats Ours+ICP at IoU50 82.2 vs 77.2, IoU75 41.1 vs 39.6, 5deg5cm
-43.7 vs 43.1 and 10deg5cm 63.7 vs 55.5 (cameras 65.1 vs 11.1), for 0.38 instead of
-0.21 s per object; the turns it tries were chosen on the training crops (cameras 30 ->
-67 %, mugs 58 -> 63 % of instances within 10deg5cm, laptops worse: none). Mugs are now
-aligned to their observed handle instead of turned (:func:`catpose.refine.find_handle`):
-on the demo's test scenes (model of 2cec590) Ours+select mug 10deg5cm 13.0 -> 40.5, all
-categories 66.0 -> 70.5, IoU75 41.9 -> 44.6, at 0.25 instead of 0.30 s per object."""
+DEFAULT_REFINEMENT = "rc"
+"""The measured best. With the demo model of 5cab8d5 (mAP %, IoU50 / IoU75 / 5deg5cm /
+10deg5cm, score AUC, s/object on 2 cores): on 16 development scenes of the demo's spec
+(seed 3000000, held-out shapes, 139 instances) Ours+rc 88.5 / 52.2 / 86.4 / 87.9, 0.76,
+0.78 against Ours+select 86.9 / 51.8 / 82.9 / 86.4, 0.79, 0.50 and Ours+ICP 73.4 / 40.5 /
+64.7 / 67.9; on the demo's 78 test instances Ours+rc 86.1 / 39.5 / 80.2 / 87.2, 0.73, 0.72
+against Ours+select 84.3 / 43.3 / 76.8 / 80.0, 0.83, 0.42. ``select`` is the faster
+choice (no gradient steps), ``icp`` the fastest that refines."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
@@ -248,6 +253,7 @@ class PoseEstimator:
         template_mesh: TriangleMesh | None = None,
         deform: bool = True,
         up: torch.Tensor | None = None,
+        pixels: PixelObservation | None = None,
     ) -> PoseResult:
         """Estimate from ``(N, 3)`` observed camera-frame points (already masked).
 
@@ -320,7 +326,7 @@ class PoseEstimator:
         score = None
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
-        elif self.refine == "select":
+        elif self.refine in ("select", "rc"):
 
             def handle_turn(pose: Similarity) -> tuple[float, Similarity] | None:
                 handle = find_handle(pose, mesh, observed.double())
@@ -336,18 +342,24 @@ class PoseEstimator:
                 align=handle_turn if info.name in HANDLE_CATEGORIES else None,
             )
             similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
-        elif self.refine == "rc":
-            with torch.enable_grad():
-                refined = render_and_compare(
-                    similarity,
-                    mesh,
-                    observed,
-                    self._crop_renderer(intrinsics),
-                    seed=seed,
-                    axis=axis,
-                )
-            similarity = refined.similarity
-        if self.refine in ("none", "rc"):
+            if self.refine == "rc":  # the kept hypothesis polished by the renderer
+                if pixels is None:
+                    pixels = points_observation(observed, intrinsics)
+                with torch.enable_grad():
+                    refined = render_and_compare(
+                        similarity,
+                        mesh,
+                        observed,
+                        self._crop_renderer(intrinsics),
+                        seed=seed,
+                        axis=axis,
+                        pixels=pixels,
+                    ).similarity
+                seen = self.visible_points(refined, mesh, observed.double(), intrinsics)
+                polished = consistency(seen, observed.double(), float(refined.scale)).score
+                if polished >= score:  # keep the more render-consistent of the two
+                    similarity, visible, score = refined, seen, polished
+        if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         if score is None:  # selection scored its pick already
             score = consistency(visible, observed.double(), float(similarity.scale)).score
@@ -379,7 +391,8 @@ class PoseEstimator:
         depth, mask = _checked_images(depth, mask, intrinsics)
         observed = backproject(depth.double(), intrinsics, mask.bool())
         up = self.up_direction(depth, mask.bool(), intrinsics, seed)
-        return self.estimate_points(observed, intrinsics, category, seed, up=up)
+        pixels = pixel_observation(depth, mask.bool()) if self.refine == "rc" else None
+        return self.estimate_points(observed, intrinsics, category, seed, up=up, pixels=pixels)
 
     def up_direction(
         self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
@@ -428,10 +441,12 @@ class PoseEstimator:
         up = self.up_direction(depth, objects, intrinsics, seed)
         poses, failures = {}, {}
         for instance in sorted(names):
-            observed = backproject(depth, intrinsics, instance_mask == instance)
+            own = instance_mask == instance
+            observed = backproject(depth, intrinsics, own)
+            pixels = pixel_observation(depth, own) if self.refine == "rc" and own.any() else None
             try:
                 poses[instance] = self.estimate_points(
-                    observed, intrinsics, names[instance], seed + instance, up=up
+                    observed, intrinsics, names[instance], seed + instance, up=up, pixels=pixels
                 )
             except DegenerateInputError as exc:
                 failures[instance] = str(exc)

@@ -43,7 +43,7 @@ def test_demo_runs_end_to_end_and_reuses_finished_steps(demo_run, tmp_path, caps
         assert (out / name).is_file(), name
     assert any((out / "overlays").iterdir())
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics["methods"]) == {"ours", "ours+icp", "ours+select", "icp"}
+    assert set(metrics["methods"]) == {"ours", "ours+icp", "ours+rc", "icp"}
     test_frames = sorted((out / "data" / "test").glob("*_gt.json"))
     truth_instances = sum(len(json.loads(f.read_text())["instances"]) for f in test_frames)
     for method in metrics["methods"].values():

@@ -132,3 +132,77 @@ def test_refinement_refuses_an_axis_that_is_not_a_direction(axis):
     truth, observed, start = _case(mesh)
     with pytest.raises(InputError, match="axis must be a non-zero"):
         render_and_compare(start, mesh, observed, _crops("mitsuba"), axis=axis)
+
+
+def _ray_cast_scene(meshes, camera=INTRINSICS):
+    """Depth and the id of the first-hit mesh per pixel (-1: none) by trimesh ray casting."""
+    from trimesh.ray.ray_triangle import RayMeshIntersector
+
+    parts = [trimesh.Trimesh(v.numpy(), f.numpy(), process=False) for v, f in meshes]
+    owner = np.concatenate([np.full(len(p.faces), i) for i, p in enumerate(parts)])
+    scene = trimesh.util.concatenate(parts)
+    u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
+    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy,
+                     np.ones(u.shape)], -1).reshape(-1, 3)  # fmt: skip
+    triangles, ray_ids, hits = RayMeshIntersector(scene).intersects_id(
+        np.zeros_like(rays), rays, multiple_hits=False, return_locations=True
+    )
+    depth = np.zeros(rays.shape[0])
+    ids = np.full(rays.shape[0], -1)
+    depth[ray_ids], ids[ray_ids] = hits[:, 2], owner[triangles]
+    shape = (camera.height, camera.width)
+    return torch.tensor(depth.reshape(shape)), torch.tensor(ids.reshape(shape))
+
+
+def _occluded_case():
+    """The compact camera at the truth of :func:`_case`, a box in front hiding its left
+    part, observed by trimesh ray casting; a start turned 12 deg about the true up,
+    1.1 cm and 6 % in scale away."""
+    mesh = _fixed_mesh(Path(__file__).parent / "data" / "compact_camera.obj")
+    truth, _, _ = _case(mesh)
+    box = trimesh.creation.box(extents=(0.05, 0.3, 0.02))
+    box.apply_translation((float(truth.translation[0]) - 0.055, 0.0, 0.5))
+    depth, owner = _ray_cast_scene(
+        [(truth.apply(mesh.vertices.double()), mesh.faces),
+         (torch.tensor(box.vertices), torch.tensor(box.faces))]
+    )  # fmt: skip
+    mask = owner == 0
+    assert 0 < int(mask.sum()) and int((owner == 1).sum()) > 100
+    up = truth.rotation[:, 1]
+    turn = torch.tensor(Rotation.from_rotvec(np.radians(12) * up.numpy()).as_matrix())
+    start = Similarity(truth.scale * 1.06, turn @ truth.rotation,
+                       truth.translation + torch.tensor([0.007, 0.0, 0.0085], dtype=torch.float64))  # fmt: skip
+    return mesh, truth, start, depth, mask, up
+
+
+def test_per_pixel_refinement_recovers_a_perturbation_behind_an_occluder():
+    """The per-pixel objective (robust depth + silhouette, occluded pixels skipped) takes
+    a start turned, shifted and scaled away back toward the truth although a box hides
+    part of the object: rotation (scipy's distance), translation and scale all end at
+    less than half their start error. The occluder matters: shown as far background
+    instead (the same mask, nothing known to be in front), the silhouette's hidden part
+    pulls the scale down (measured 2.2 % off instead of 0.07 %). The lifted-point Chamfer
+    objective from the same start does not bring the turn back (measured 12 -> 13 deg)."""
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+
+    mesh, truth, start, depth, mask, up = _occluded_case()
+    observed = backproject(depth, INTRINSICS, mask)
+
+    def errors(pixels):
+        refined = render_and_compare(start, mesh, observed, _crops("mitsuba"), iterations=40,
+                                     axis=up, pixels=pixels).similarity  # fmt: skip
+        degrees, cm = rotation_translation_error(
+            refined.matrix().numpy(), truth.matrix().numpy(), "camera"
+        )
+        return degrees, cm, abs(float(refined.scale / truth.scale) - 1)
+
+    before = rotation_translation_error(start.matrix().numpy(), truth.matrix().numpy(), "camera")
+    before = (*before, abs(float(start.scale / truth.scale) - 1))
+    aware = errors(pixel_observation(depth, mask))
+    assert all(a < 0.5 * b for a, b in zip(aware, before, strict=True)), (before, aware)
+    background = torch.where(~mask & (depth > 0), torch.full_like(depth, 2.0), depth)
+    unaware = errors(pixel_observation(background, mask))
+    assert aware[2] < 0.5 * unaware[2], (aware, unaware)
+    chamfer = errors(None)
+    assert aware[0] < 0.5 * chamfer[0], (aware, chamfer)

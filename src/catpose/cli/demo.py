@@ -97,7 +97,7 @@ def _trained(stage_folder: Path, config: Path, overrides: list[str]) -> bool:
     return progress["epoch"] >= epochs and progress["step_in_epoch"] == 0
 
 
-_METHODS = "ours,ours+icp,ours+select,icp"
+_METHODS = "ours,ours+icp,ours+rc,icp"
 
 
 def _evaluated(out: Path) -> bool:
@@ -159,7 +159,7 @@ def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
             _trained(out / "register", args.config, args.set), 540.0,
         ),
         DemoStep(
-            "evaluate Ours, Ours+ICP, Ours+select and ICP on the test scenes",
+            "evaluate Ours, Ours+ICP, Ours+rc and ICP on the test scenes",
             ["eval", "--data", str(test), "--model", str(out), "--out", str(out),
              "--methods", _METHODS, *q],
             _evaluated(out), 110.0,

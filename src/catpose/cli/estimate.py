@@ -61,11 +61,13 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--refine",
         choices=REFINE_CHOICES,
-        default="select",
+        default="rc",
         help="after registration: none, icp (ICP on the rendered visible points, Ours+ICP), "
-        "select (the default, the best measured: ICP from the network's pose and from its "
-        "turns about the object's up axis for cameras and the handle's for mugs, the most "
-        "render-consistent kept) or rc (gradient render-and-compare through the model's renderer)",
+        "select (ICP from the network's pose and from its turns about the object's up axis for "
+        "cameras and laptops and the handle's for mugs, the most render-consistent kept) or rc "
+        "(the default, the best measured: select's pick refined through the model's "
+        "differentiable renderer on a per-pixel depth and silhouette comparison that skips "
+        "occluded pixels; about 1.7x select's time)",
     )
     parser.add_argument(
         "--no-support", action="store_true",

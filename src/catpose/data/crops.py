@@ -112,6 +112,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             frame's supporting plane (:func:`catpose.refine.support_plane`, fitted once
             per frame outside the instance masks; outside this instance's mask for BOP),
             or None when none is found.
+        pixels: Items carry ``pixels``: the full-resolution depth and instance mask
+            around the instance (:func:`catpose.refine.pixel_observation`), for the
+            per-pixel render-and-compare refinement.
 
     Items are dicts: ``points`` (N, 3) float32 camera frame, ``category``, ``class_id``,
     ``template_vertices`` / ``template_faces``, ``coarse`` ((M, 3) float32 object-frame
@@ -140,6 +143,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         bop_categories: dict[int, str] | None = None,
         bop_models: str | Path | None = None,
         support: bool = False,
+        pixels: bool = False,
     ):
         self.root = Path(root)
         if not self.root.is_dir():
@@ -151,7 +155,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         self.num_points, self.min_pixels = int(num_points), int(min_pixels)
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
         self.coarse_points = int(coarse_points)
-        self.support = bool(support)
+        self.support, self.pixels = bool(support), bool(pixels)
         self._planes: dict[tuple[Path, str], torch.Tensor | None] = {}
         self.skipped = 0
         self._coarse_cache: dict[str, torch.Tensor] = {}
@@ -421,6 +425,10 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         mesh = template(item.category)
         coarse = self._coarse(item.model_key, rng)
         extra = {"up": self._up(item, depth, mask)} if self.support else {}
+        if self.pixels:
+            from catpose.refine.pixels import pixel_observation
+
+            extra["pixels"] = pixel_observation(depth, mask)
         return {
             **extra,
             "points": points[torch.from_numpy(choice)].float(),

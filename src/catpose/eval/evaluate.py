@@ -215,9 +215,10 @@ def evaluate(
                 model, refine=refine, renderer=renderer
             )
         num_points = next(iter(estimators.values())).config.data.num_points
+    rc = any(estimator.refine == "rc" for estimator in estimators.values())
     dataset = ObjectCropDataset(
         data, num_points=num_points, ground_truth=True, seed=0, support=support,
-        **(dataset_options or {}),
+        pixels=rc, **(dataset_options or {}),
     )  # fmt: skip
     count = min(len(dataset), max_items) if max_items else len(dataset)
     evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol)
@@ -257,7 +258,7 @@ def evaluate(
                     estimate = estimators[name].estimate_points(
                         points, item["intrinsics"], category, seed=index,
                         template_mesh=base, deform=name != "ours-nodef",
-                        up=item.get("up") if support else None,
+                        up=item.get("up") if support else None, pixels=item.get("pixels"),
                     )  # fmt: skip
                     mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
             except CatposeError:

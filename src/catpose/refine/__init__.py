@@ -24,7 +24,14 @@ from catpose.refine.hypotheses import (
     turned,
 )
 from catpose.refine.icp import ICP_PASSES, refine_with_icp
-from catpose.refine.render_compare import RefineResult, render_and_compare
+from catpose.refine.pixels import (
+    PixelObservation,
+    WindowObservation,
+    observation_in_window,
+    pixel_observation,
+    points_observation,
+)
+from catpose.refine.render_compare import PixelLoss, RefineResult, pixel_loss, render_and_compare
 from catpose.refine.support import SUPPORT_THRESHOLD, support_plane, upright
 from catpose.refine.visibility import visible_points
 
@@ -34,13 +41,20 @@ __all__ = [
     "HANDLE_CATEGORIES",
     "Handle",
     "ICP_PASSES",
+    "PixelLoss",
+    "PixelObservation",
     "RefineResult",
     "SUPPORT_THRESHOLD",
     "Selection",
     "TURNS",
     "UPRIGHT_TURNS",
+    "WindowObservation",
     "consistency",
     "find_handle",
+    "observation_in_window",
+    "pixel_loss",
+    "pixel_observation",
+    "points_observation",
     "refine_with_icp",
     "render_and_compare",
     "select_hypothesis",

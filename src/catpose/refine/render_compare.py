@@ -1,25 +1,99 @@
 """Test-time render-and-compare refinement (``ours+rc``, beyond the paper).
 
 Starting from a pose, optimise a scale, rotation and translation correction with Adam
-against the observation: the posed mesh is rendered in the object's crop by a
-differentiable renderer, lifted to points and compared with the observed points by the
-coverage-weighted geometric-consistency Chamfer (the training loss). Stops after ``iterations`` or when
-the loss has not improved by 1 % for ``patience`` iterations; returns the best pose.
-Given the up axis (the supporting plane's normal) the rotation correction is a turn about
-it only, so an upright start stays upright.
+against the observation, the posed mesh rendered in the object's crop by a differentiable
+renderer. Two objectives:
+
+- with ``pixels`` (the observation's images, :mod:`catpose.refine.pixels`), the per-pixel
+  comparison :func:`pixel_loss`: a robust depth residual where both the render and the
+  observation have depth, and a silhouette term between the rendered coverage and the
+  observed instance mask that skips pixels where something else is observed in front of
+  the render (an occluder) or nothing is known;
+- without, the rendered depth lifted to points and compared with the observed points by
+  the coverage-weighted geometric-consistency Chamfer (the training loss).
+
+Stops after ``iterations`` or when the loss has not improved by 1 % for ``patience``
+iterations; returns the best pose. Given the up axis (the supporting plane's normal) the
+rotation correction is a turn about it only, so an upright start stays upright.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
 from catpose.errors import InputError
 from catpose.geometry import Similarity, TriangleMesh, axis_angle_to_matrix
 from catpose.losses import geometric_consistency_loss
+from catpose.refine.pixels import PixelObservation, WindowObservation, observation_in_window
+from catpose.render.base import RenderOutput
 
-__all__ = ["RefineResult", "render_and_compare"]
+__all__ = ["DEPTH_SCALE", "OCCLUSION_MARGIN", "PixelLoss", "RefineResult", "pixel_loss", "render_and_compare"]
+
+DEPTH_SCALE = 0.01
+"""Scale (metres) of the robust depth residual: Cauchy ``log(1 + (r / s)^2)``, quadratic
+below ~1 cm and logarithmic above (a mis-segmented or noisy pixel cannot dominate)."""
+
+OCCLUSION_MARGIN = 0.02
+"""A pixel outside the instance mask whose observed depth is nearer than the render's by
+more than this (metres) shows an occluder: the render's coverage there is not penalised."""
+
+
+class PixelLoss(NamedTuple):
+    """Attributes:
+    loss: ``silhouette + depth``, scalar, differentiable.
+    silhouette: Squared coverage error over the comparable pixels / observed area.
+    depth: Mean robust depth residual over the observed pixels with depth.
+    occluded: Pixels skipped as occluded.
+    """
+
+    loss: torch.Tensor
+    silhouette: torch.Tensor
+    depth: torch.Tensor
+    occluded: int
+
+
+def pixel_loss(
+    render: RenderOutput,
+    observation: WindowObservation,
+    depth_scale: float = DEPTH_SCALE,
+    occlusion_margin: float = OCCLUSION_MARGIN,
+) -> PixelLoss:
+    """The per-pixel render-and-compare objective in one render window.
+
+    Args:
+        render: The posed mesh's render of the window (``(h, w)`` images; gradients
+            through ``mask`` and ``weighted_depth``, silhouettes included for Mitsuba's
+            edge estimator).
+        observation: The observation pooled onto the same window
+            (:func:`catpose.refine.pixels.observation_in_window`).
+        depth_scale: Scale of the Cauchy depth residual, metres.
+        occlusion_margin: Depth margin of the occluder test, metres.
+
+    Returns:
+        :class:`PixelLoss`.
+    """
+    coverage = render.mask.double()
+    weighted = render.weighted_depth.double()
+    covered = coverage.detach() > 1e-3
+    rendered_depth = torch.where(
+        covered, weighted.detach() / coverage.detach().clamp_min(1e-3), torch.zeros_like(weighted)
+    )
+    occluded = (
+        covered
+        & (observation.front > 0)
+        & (observation.front < rendered_depth - occlusion_margin)
+        & (observation.instance < 0.5)
+    )
+    weight = observation.known * (~occluded).double()
+    area = observation.instance.sum().clamp_min(1.0)
+    silhouette = (weight * (coverage - observation.instance) ** 2).sum() / area
+    has_depth = observation.depth > 0
+    residual = (weighted - coverage * observation.depth) / depth_scale
+    depth = (torch.log1p(residual**2) * has_depth).sum() / has_depth.sum().clamp_min(1)
+    return PixelLoss(silhouette + depth, silhouette, depth, int(occluded.sum()))
 
 
 @dataclass(frozen=True)
@@ -43,6 +117,7 @@ def render_and_compare(
     patience: int = 6,
     seed: int = 0,
     axis: torch.Tensor | None = None,
+    pixels: PixelObservation | None = None,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -57,6 +132,9 @@ def render_and_compare(
         seed: Monte Carlo seed of the renders.
         axis: ``(3,)`` camera-frame direction: the rotation is corrected only by a turn
             about it (through the object's origin); None corrects it freely.
+        pixels: The observation's full-resolution images
+            (:func:`catpose.refine.pixels.pixel_observation`): optimise the per-pixel
+            :func:`pixel_loss` instead of the lifted-point Chamfer.
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector.
@@ -66,6 +144,10 @@ def render_and_compare(
     pose = pose.to(torch.float64)
     observed = observed.double()
     renderer, camera, window = crop_renderer.prepare(observed)
+    in_window = None
+    if pixels is not None:
+        factor = int(round(crop_renderer.intrinsics.fx / camera.fx))
+        in_window = observation_in_window(pixels, window, factor)
     vertices, faces = mesh.vertices.double(), mesh.faces
     if axis is not None:  # the turn's axis in the object frame, where the correction acts
         local_axis = pose.rotation.T @ (axis.double() / axis.double().norm())
@@ -91,9 +173,13 @@ def render_and_compare(
     step = 0
     for step in range(1, iterations + 1):
         candidate = current()
-        loss = geometric_consistency_loss(
-            renderer, candidate.apply(vertices), faces, observed, camera, window, seed=seed + step
-        ).loss
+        if in_window is not None:
+            out = renderer.render(candidate.apply(vertices), faces, seed=seed + step, window=window)
+            loss = pixel_loss(out, in_window).loss
+        else:
+            loss = geometric_consistency_loss(
+                renderer, candidate.apply(vertices), faces, observed, camera, window, seed=seed + step
+            ).loss
         value = float(loss.detach())
         losses.append(value)
         if value < best_loss * 0.99:
