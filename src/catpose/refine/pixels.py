@@ -93,9 +93,12 @@ def pixel_observation(depth: torch.Tensor, mask: torch.Tensor, margin: int = 48)
 
 def points_observation(observed: torch.Tensor, intrinsics: Intrinsics) -> PixelObservation:
     """The instance's images rebuilt from its back-projected points (each point marks its
-    pixel; no other geometry is known, so nothing occludes). Exact when ``observed`` holds
-    every valid pixel of the mask (:func:`catpose.geometry.backproject`); a subsample
-    leaves holes that read as background.
+    pixel). Exact for the instance when ``observed`` holds every valid pixel of the mask
+    (:func:`catpose.geometry.backproject`). Nothing else is known: the other pixels have
+    neither depth nor mask, so :func:`catpose.refine.pixel_loss` skips them and its
+    silhouette term only asks the render to cover the observed pixels, not to stay
+    inside them (a subsample's holes are skipped alike). Give
+    :func:`pixel_observation` of the images where they exist.
 
     Args:
         observed: ``(N, 3)`` camera-frame points, ``N >= 1``, in front of the camera.
