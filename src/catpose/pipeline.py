@@ -23,8 +23,8 @@ from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
     TURNS,
-    PixelObservation,
     UPRIGHT_TURNS,
+    PixelObservation,
     consistency,
     find_handle,
     pixel_observation,
@@ -225,6 +225,8 @@ class PoseEstimator:
         if intrinsics not in self._crops:
             render = self.config.register.render
             name = "points" if self.config.deform.template == "points" else self.renderer_name
+            if name == "none":  # trained without rendering (the /REN ablation): refine with Mitsuba
+                name = "mitsuba"
             self._crops[intrinsics] = crop_renderer_for(
                 name, intrinsics, render.spp, render.window, render.margin
             )

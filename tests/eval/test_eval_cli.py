@@ -166,6 +166,8 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
     assert metrics["methods"]["ours[no-register]"]["failures"] == 0
     assert metrics["methods"]["ours[points]"]["failures"] == 0
     assert metrics["methods"]["ours[points]"]["mean"]["CD"] > 0
+    for name in ("no-render", "no-register", "points"):  # each sibling refined by rc too
+        assert metrics["methods"][f"ours+rc[{name}]"]["failures"] == 0
     nodef = metrics["methods"]["ours-nodef"]
     # without deformation the shape is the template itself
     assert nodef["mean"]["CD"] == pytest.approx(

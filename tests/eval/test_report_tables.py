@@ -46,6 +46,7 @@ def test_the_ablation_table_shows_evaluated_rows_and_names_unknown_siblings():
             "ours+icp": _method(60),
             "ours[template-views]": _method(40),
             "ours+icp[template-views]": _method(55),
+            "ours+rc[template-views]": _method(65),
             "ours[my-variant]": _method(10),
         }
     }
@@ -55,6 +56,7 @@ def test_the_ablation_table_shows_evaluated_rows_and_names_unknown_siblings():
         "| full (Ours-M) + ICP",
         "| template views only (no self-training through the renderer)",
         "| template views only + ICP",
+        "| template views only + RC",
         "| ours[my-variant]",
     ]
     assert rows[3] == "| template views only + ICP | 55.0 | 1.0 | 2.0 | 3.0 | 4.00 |"

@@ -150,6 +150,8 @@ def test_pixel_loss_gradient_matches_finite_differences():
 
 
 def test_pooling_refuses_a_bad_factor():
-    obs = PixelObservation(torch.ones(2, 2, dtype=torch.float64), torch.ones(2, 2, dtype=torch.bool), 0, 0)
+    obs = PixelObservation(
+        torch.ones(2, 2, dtype=torch.float64), torch.ones(2, 2, dtype=torch.bool), 0, 0
+    )
     with pytest.raises(InputError, match="factor"):
         observation_in_window(obs, Window(0, 0, 2, 2), 0)

@@ -42,7 +42,7 @@ from catpose.geometry import Similarity, sample_surface
 from catpose.pipeline import box_pose
 from catpose.shapes import template
 
-__all__ = ["METHODS", "PROTOCOLS", "MethodResult", "Evaluation", "evaluate"]
+__all__ = ["ABLATION_KINDS", "METHODS", "PROTOCOLS", "MethodResult", "Evaluation", "evaluate"]
 
 
 def _icp_score(crops: dict, intrinsics, pose: Similarity, mesh, points: torch.Tensor) -> float:
@@ -80,6 +80,8 @@ METHODS = (
     "ours-nodef",
 )
 PROTOCOLS = ("category", "instance")
+ABLATION_KINDS = {"ours": "none", "ours+icp": "icp", "ours+rc": "rc"}
+"""How each sibling run of ``ablation_models`` is evaluated: method prefix -> refinement."""
 _ESTIMATORS = {
     "ours": ("none", None),
     "ours-nodef": ("none", None),
@@ -171,7 +173,7 @@ def evaluate(
 
     ``ablation_models`` maps ablation names to run folders trained differently (e.g.
     ``no-render``, ``softras``, ``template-views``); each is evaluated as the methods
-    ``ours[<name>]`` (the network alone) and ``ours+icp[<name>]``.
+    ``ours[<name>]`` (the network alone), ``ours+icp[<name>]`` and ``ours+rc[<name>]``.
     ``dataset_options`` go to :class:`~catpose.data.ObjectCropDataset` (NOCS:
     ``gts_root``, ``models_root``, ``intrinsics``; BOP: ``bop_categories``, ``bop_models``).
     ``support``: give the learned methods each frame's supporting-plane normal
@@ -191,10 +193,10 @@ def evaluate(
             f"unknown method(s) {', '.join(sorted(unknown))}; choose from {', '.join(METHODS)}"
         )
     ablation_models = dict(ablation_models or {})
-    # each sibling run as the network alone and refined by ICP (what ``ours`` and
-    # ``ours+icp`` are for the main model)
+    # each sibling run as the network alone, refined by ICP and by render-and-compare
+    # (what ``ours``, ``ours+icp`` and ``ours+rc`` are for the main model)
     methods = tuple(methods) + tuple(
-        f"{kind}[{name}]" for name in ablation_models for kind in ("ours", "ours+icp")
+        f"{kind}[{name}]" for name in ablation_models for kind in ABLATION_KINDS
     )
     learned = [m for m in methods if m != "icp"]
     estimators = {}
@@ -207,7 +209,7 @@ def evaluate(
             if name.endswith("]"):
                 kind, _, sibling = name[:-1].partition("[")
                 estimators[name] = PoseEstimator.from_checkpoint(
-                    ablation_models[sibling], refine="icp" if kind == "ours+icp" else "none"
+                    ablation_models[sibling], refine=ABLATION_KINDS[kind]
                 )
                 continue
             refine, renderer = _ESTIMATORS[name]

@@ -85,10 +85,13 @@ def _per_category_table(metrics: dict) -> str:
 _ABLATION_ROWS = (
     ("ours", "full (Ours-M)"),
     ("ours+icp", "full (Ours-M) + ICP"),
+    ("ours+rc", "full (Ours-M) + RC"),
     ("ours[template-views]", "template views only (no self-training through the renderer)"),
     ("ours+icp[template-views]", "template views only + ICP"),
+    ("ours+rc[template-views]", "template views only + RC"),
     ("ours[paper-loss]", "the paper's loss alone (10 L_geo + 0.1 L_wcorr, no template views)"),
     ("ours+icp[paper-loss]", "the paper's loss alone + ICP"),
+    ("ours+rc[paper-loss]", "the paper's loss alone + RC"),
     ("ours-nodef", "w/o deformation (DEF)"),
     ("ours[no-render]", "w/o rendering (REN): whole posed mesh in L_geo"),
     ("ours[no-register]", "w/o registration (REG): pose regressed from global features"),

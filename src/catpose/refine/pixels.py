@@ -61,7 +61,9 @@ class WindowObservation(NamedTuple):
     known: torch.Tensor
 
 
-def pixel_observation(depth: torch.Tensor, mask: torch.Tensor, margin: int = 48) -> PixelObservation:
+def pixel_observation(
+    depth: torch.Tensor, mask: torch.Tensor, margin: int = 48
+) -> PixelObservation:
     """The part of the images within ``margin`` pixels of the instance mask's bounding box.
 
     Args:

@@ -30,7 +30,14 @@ from catpose.losses import geometric_consistency_loss
 from catpose.refine.pixels import PixelObservation, WindowObservation, observation_in_window
 from catpose.render.base import RenderOutput
 
-__all__ = ["DEPTH_SCALE", "OCCLUSION_MARGIN", "PixelLoss", "RefineResult", "pixel_loss", "render_and_compare"]
+__all__ = [
+    "DEPTH_SCALE",
+    "OCCLUSION_MARGIN",
+    "PixelLoss",
+    "RefineResult",
+    "pixel_loss",
+    "render_and_compare",
+]
 
 DEPTH_SCALE = 0.01
 """Scale (metres) of the robust depth residual: Cauchy ``log(1 + (r / s)^2)``, quadratic
@@ -178,7 +185,13 @@ def render_and_compare(
             loss = pixel_loss(out, in_window).loss
         else:
             loss = geometric_consistency_loss(
-                renderer, candidate.apply(vertices), faces, observed, camera, window, seed=seed + step
+                renderer,
+                candidate.apply(vertices),
+                faces,
+                observed,
+                camera,
+                window,
+                seed=seed + step,
             ).loss
         value = float(loss.detach())
         losses.append(value)

@@ -71,6 +71,9 @@ def training_datasets(
         seed=config.seed,
         coarse_points=d.coarse_points,
         support=config.register.self_training.support,
+        # rc pseudo-labels compare renders with the crops' images, not only their points
+        pixels=config.register.self_training.rounds > 0
+        and config.register.self_training.refine == "rc",
     )
     wanted = set(d.categories)
     unknown = wanted - {"bottle", "bowl", "camera", "can", "laptop", "mug"}

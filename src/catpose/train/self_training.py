@@ -128,7 +128,7 @@ def pseudo_label(
     Args:
         estimator: A :class:`~catpose.pipeline.PoseEstimator` (its refinement is used).
         dataset: The training view; its items' ``points`` ``(N, 3)``, ``intrinsics``,
-            ``category`` and (when present) ``up`` are read, nothing else.
+            ``category`` and (when present) ``up`` and ``pixels`` are read, nothing else.
         progress: Show a tqdm bar.
         description: The bar's label.
 
@@ -150,6 +150,7 @@ def pseudo_label(
                 item["category"],
                 seed=index,
                 up=item.get("up"),
+                pixels=item.get("pixels"),
             )
         except CatposeError:  # too few points, no well-posed group: not labelled
             continue
