@@ -445,7 +445,7 @@ class PoseEstimator:
         for instance in sorted(names):
             own = instance_mask == instance
             observed = backproject(depth, intrinsics, own)
-            pixels = pixel_observation(depth, own) if self.refine == "rc" and own.any() else None
+            pixels = pixel_observation(depth, own) if self.refine == "rc" else None
             try:
                 poses[instance] = self.estimate_points(
                     observed, intrinsics, names[instance], seed + instance, up=up, pixels=pixels
