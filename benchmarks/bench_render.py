@@ -193,6 +193,7 @@ def main() -> None:
         )
     for mesh_name, (vertices, faces) in meshes.items():
         _breakdown(mesh_name, vertices, faces, args.repeats)
+    _refinement_steps(args.repeats)
 
     vertices, faces = next(iter(meshes.values()))
     weights = _pose_loss_weights()
@@ -234,6 +235,52 @@ def main() -> None:
         f"soft rasterizer at 640x480, {faces.shape[0]} faces, fwd+bwd: peak resident memory "
         f"{peak:.0f} MiB for the whole process ({base:.0f} MiB before rendering)"
     )
+
+
+def _refinement_step(renderer, vertices, faces, call: int, through_frame: bool) -> float:
+    """Seconds of one fwd+bwd render of ``vertices`` at the ``call``-th pose of a turn."""
+    angle = torch.tensor([0.0, 0.01 * call, 0.0], dtype=torch.float64)
+    shift = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    pose = Similarity(
+        torch.tensor(0.25, dtype=torch.float64),
+        axis_angle_to_matrix(angle),
+        torch.tensor([0.0, 0.0, 0.8], dtype=torch.float64) + shift,
+    )
+    start = time.perf_counter()
+    if through_frame:
+        out = renderer.render(vertices, faces, seed=call, frame=pose)
+    else:
+        out = renderer.render(pose.apply(vertices), faces, seed=call)
+    (out.weighted_depth.double().sum() + out.mask.double().sum()).backward()
+    return time.perf_counter() - start
+
+
+def _refinement_steps(repeats: int) -> None:
+    """A refinement step's render (64x64 crop, fwd+bwd, each call a new pose of the same
+    mesh) through ``render(..., frame=pose)`` against rendering the posed vertices, which
+    rebuilds the BVH every call; both timed alternately, median of the per-pair ratios."""
+    crop = Intrinsics(fx=180.0, fy=180.0, cx=32.0, cy=32.0, width=64, height=64)
+    for category in ("mug", "camera"):
+        mesh = template(category)
+        vertices, faces = mesh.vertices.double(), mesh.faces
+        renderer = MitsubaDepthRenderer(crop, spp=1)
+        for call, through_frame in ((0, True), (1, False)):  # compile
+            _refinement_step(renderer, vertices, faces, call, through_frame)
+        pairs = [
+            tuple(
+                _refinement_step(renderer, vertices, faces, 2 * i + j, through_frame)
+                for j, through_frame in enumerate((False, True))
+            )
+            for i in range(1, 2 * repeats + 1)
+        ]
+        posed = float(np.median([a for a, _ in pairs]))
+        framed = float(np.median([b for _, b in pairs]))
+        ratio = float(np.median([a / b for a, b in pairs]))
+        print(
+            f"refinement step, {category} template ({faces.shape[0]} faces), 64x64 fwd+bwd: "
+            f"posed vertices {1e3 * posed:.1f} ms, through the frame {1e3 * framed:.1f} ms, "
+            f"speed-up {ratio:.2f}x (median of {len(pairs)} alternating pairs)"
+        )
 
 
 def _breakdown(mesh_name: str, vertices, faces, repeats: int) -> None:

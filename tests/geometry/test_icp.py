@@ -112,3 +112,64 @@ def test_icp_with_its_defaults_converges_from_12deg_3cm_on_a_partial_view(model_
     assert result.converged
     assert angle < 1.0
     assert float((result.similarity.translation - truth.translation).norm()) < 0.002
+
+
+@pytest.mark.parametrize("direction", ["dst_to_src", "src_to_dst", "symmetric"])
+@pytest.mark.parametrize("about_axis", [False, True])
+def test_one_icp_iteration_is_brute_force_matching_then_umeyama(direction, about_axis):
+    """One iteration from a given start = nearest neighbours by brute force (all pairwise
+    distances), the closest 90 % of the pairs kept, refitted by ``umeyama`` (itself
+    checked against its closed forms): the oracle shares no code with ICP's loop."""
+    from scipy.spatial.distance import cdist
+
+    from catpose.geometry import umeyama
+
+    g = torch.Generator().manual_seed(5)
+    src = torch.randn(300, 3, generator=g, dtype=torch.float64) * torch.tensor([0.1, 0.05, 0.03])
+    dst = torch.randn(200, 3, generator=g, dtype=torch.float64) * 0.06 + 0.01
+    axis = torch.tensor([0.2, 1.0, -0.1], dtype=torch.float64) if about_axis else None
+    start = Similarity(
+        torch.tensor(0.8, dtype=torch.float64),
+        axis_angle_to_matrix(torch.tensor([0.0, 0.4, 0.0], dtype=torch.float64)),
+        torch.tensor([0.01, -0.02, 0.005], dtype=torch.float64),
+    )
+    result = icp_detailed(
+        src, dst, start, estimate_scale=True, max_iterations=1, direction=direction, axis=axis
+    )
+    moved = start.apply(src).numpy()
+    pairs_src, pairs_dst, dist = [], [], []
+    if direction in ("dst_to_src", "symmetric"):
+        d = cdist(dst.numpy(), moved, "sqeuclidean")
+        pairs_src.append(src[d.argmin(1)])
+        pairs_dst.append(dst)
+        dist.append(d.min(1))
+    if direction in ("src_to_dst", "symmetric"):
+        d = cdist(moved, dst.numpy(), "sqeuclidean")
+        pairs_src.append(src)
+        pairs_dst.append(dst[d.argmin(1)])
+        dist.append(d.min(1))
+    dist = np.concatenate(dist)
+    keep = torch.from_numpy(np.argsort(dist)[: int(round(0.9 * len(dist)))])
+    expected = umeyama(torch.cat(pairs_src)[keep], torch.cat(pairs_dst)[keep], axis=axis)
+    torch.testing.assert_close(result.similarity.matrix(), expected.matrix(), atol=1e-9, rtol=0)
+    assert result.rmse == pytest.approx(float(np.sort(dist)[: len(keep)].mean()) ** 0.5)
+
+
+def test_icp_about_an_axis_recovers_a_turn_and_only_turns_about_it(model_points):
+    """A 20 deg turn about a tilted axis, 2 cm shift and 5 % scale, recovered by ICP
+    restricted to that axis; its rotation stays a rotation about the axis."""
+    axis = torch.tensor([0.1, 1.0, 0.3], dtype=torch.float64)
+    axis = axis / axis.norm()
+    truth = Similarity(
+        torch.tensor(1.05, dtype=torch.float64),
+        axis_angle_to_matrix(axis * math.radians(20)),
+        torch.tensor([0.02, 0.0, -0.01], dtype=torch.float64),
+    )
+    v, f = _shape()
+    observed = truth.apply(sample_surface(v, f, 3000, torch.Generator().manual_seed(4)))
+    partial = observed[observed[:, 2] < observed[:, 2].median()]
+    result = icp_detailed(model_points, partial, estimate_scale=True, axis=axis)
+    rotation = result.similarity.rotation
+    assert math.degrees(float(geodesic_angle(rotation, truth.rotation))) < 0.5
+    torch.testing.assert_close(rotation @ axis, axis, atol=1e-12, rtol=0)
+    assert float((result.similarity.translation - truth.translation).norm()) < 0.002

@@ -513,3 +513,86 @@ def test_row_and_column_equal_integer_division(width):
     row, col = _row_and_column(mi, dr, mi.UInt32(pixels), width)
     assert np.array_equal(row.numpy(), pixels // width)
     assert np.array_equal(col.numpy(), pixels % width)
+
+
+def _frame(angle, translation, scale):
+    from catpose.geometry import Similarity
+
+    rotation = axis_angle_to_matrix(torch.tensor(angle, dtype=torch.float64))
+    t = torch.tensor(translation, dtype=torch.float64)
+    return Similarity(torch.tensor(scale, dtype=torch.float64), rotation, t)
+
+
+def test_render_through_a_frame_matches_ray_casting_the_posed_mesh_without_rebuilds():
+    """``render(object_vertices, frame=pose)`` draws the mesh where ``pose`` puts it
+    (trimesh ray casting of the posed mesh is the oracle) for several poses, while the
+    BVH is built once: only the rays are taken into the object's frame."""
+    from catpose.render.edge_sampling import MitsubaRayCaster
+
+    box = trimesh.creation.box(extents=[1.0, 0.7, 0.8])
+    box.apply_translation([0.1, 0.0, -0.05])
+    vertices = torch.tensor(box.vertices, dtype=torch.float64)
+    faces = torch.tensor(box.faces)
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+    builds = []
+    original = MitsubaRayCaster.update
+
+    def counting(self, *args, **kwargs):
+        before = list(self._positions)
+        original(self, *args, **kwargs)
+        builds.append(any(a is not b for a, b in zip(before, self._positions, strict=True)))
+
+    MitsubaRayCaster.update = counting
+    try:
+        for angle, translation, scale in [
+            ([0.4, 0.7, 0.2], [0.05, -0.03, 1.0], 0.28),
+            ([0.1, -0.5, 0.3], [-0.02, 0.02, 0.9], 0.25),
+            ([-0.3, 1.2, 0.0], [0.0, 0.01, 1.1], 0.31),
+        ]:
+            frame = _frame(angle, translation, scale)
+            out = renderer.render(vertices, faces, seed=0, frame=frame)
+            moved = box.copy()
+            moved.vertices = frame.apply(vertices).numpy()
+            depth, coverage = _oracle_render(moved, CAMERA)
+            interior = (coverage == 1.0) & (out.mask.numpy() > 0.9999)
+            assert interior.sum() > 200
+            assert np.abs(out.depth.numpy()[interior] - depth[interior]).mean() < 1e-4
+            assert np.abs(out.mask.numpy() - coverage).mean() < 0.01
+    finally:
+        MitsubaRayCaster.update = original
+    assert builds == [True, False, False]
+
+
+@pytest.mark.parametrize("field", ["mask", "weighted_depth"])
+def test_gradients_through_a_frame_match_finite_differences(field):
+    """Silhouette and interior derivatives reach the frame's translation when the mesh
+    is rendered through it (the BVH holding the unposed mesh): AD vs central FD of a
+    1024-spp render of the posed mesh."""
+    from catpose.geometry import Similarity
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    vertices = torch.tensor(sphere.vertices, dtype=torch.float64)
+    faces = torch.tensor(sphere.faces)
+    rotation = axis_angle_to_matrix(torch.tensor([0.2, 0.3, 0.1], dtype=torch.float64))
+    base = torch.tensor([0.02, 0.01, 0.9], dtype=torch.float64)
+    scale = torch.tensor(0.12, dtype=torch.float64)
+
+    def loss(renderer, shift, seed):
+        frame = Similarity(scale, rotation, base + shift)
+        if renderer.boundary:  # the renderer under test: through the frame
+            out = renderer.render(vertices, faces, seed=seed, frame=frame)
+        else:  # the finite-difference reference: the posed mesh
+            out = renderer.render(frame.apply(vertices), faces, seed=seed)
+        return (getattr(out, field).double() * _smooth_weights()).sum()
+
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64)
+    ad = _ad_gradient(renderer, loss)
+    fd = _fd_gradient(loss)
+    for axis in range(3):
+        assert abs(float(ad[axis] - fd[axis])) < 0.05 * abs(float(fd[axis])), (axis, ad, fd)
+
+
+def test_render_frame_must_be_one_similarity():
+    renderer = MitsubaDepthRenderer(CAMERA, spp=1)
+    with pytest.raises(InputError, match="frame"):
+        renderer.render(QUAD, QUAD_FACES, frame="not a pose")

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Literal, NamedTuple
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from catpose.errors import InputError
 from catpose.geometry._checks import check_finite, check_tensor
-from catpose.geometry.pointcloud import nearest_neighbors
 from catpose.geometry.similarity import Similarity
-from catpose.geometry.umeyama import umeyama
 
 __all__ = ["DEFAULT_MAX_ITERATIONS", "ICPResult", "icp", "icp_detailed"]
 
@@ -39,29 +39,35 @@ class ICPResult(NamedTuple):
     converged: bool
 
 
-def _correspondences(
-    moved: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, direction: Direction
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Matched ``(source points, target points, squared distances)``."""
-    parts_src, parts_dst, parts_d = [], [], []
-    if direction in ("dst_to_src", "symmetric"):
-        nn = nearest_neighbors(dst, moved)
-        parts_src.append(src[nn.indices])
-        parts_dst.append(dst)
-        parts_d.append(nn.distances)
-    if direction in ("src_to_dst", "symmetric"):
-        nn = nearest_neighbors(moved, dst)
-        parts_src.append(src)
-        parts_dst.append(dst[nn.indices])
-        parts_d.append(nn.distances)
-    return torch.cat(parts_src), torch.cat(parts_dst), torch.cat(parts_d)
-
-
-def _step_size(before: Similarity, after: Similarity, extent: float) -> float:
-    """Largest change of the 3x4 ``[sR | t]`` block, translation relative to ``extent``."""
-    delta = after.matrix()[:3] - before.matrix()[:3]
-    delta[:, 3] /= extent
-    return float(delta.abs().max())
+def _fit(
+    x: np.ndarray, y: np.ndarray, estimate_scale: bool, axis: np.ndarray | None
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares ``(s, R, t)`` with ``y ~ s R x + t`` for ``(K, 3)`` float64 pairs
+    (unit weights): :func:`~catpose.geometry.umeyama.umeyama`'s closed forms, in NumPy
+    because ICP solves one small problem per iteration and torch's per-call overhead
+    dominated it (4 ms of an iteration on 512 observed points)."""
+    mean_x, mean_y = x.mean(0), y.mean(0)
+    xc, yc = x - mean_x, y - mean_y
+    if axis is None:
+        u, sing, vh = np.linalg.svd(yc.T @ xc / len(x))
+        sign = np.sign(np.linalg.det(u) * np.linalg.det(vh)) or 1.0
+        fix = np.array([1.0, 1.0, sign])
+        rotation = u @ (fix[:, None] * vh)
+        scale = float((sing * fix).sum() / (xc * xc).sum(1).mean()) if estimate_scale else 1.0
+    else:  # R about the unit ``axis``: the 2-D Procrustes angle of the parts normal to it
+        xp = xc - np.outer(xc @ axis, axis)
+        yp = yc - np.outer(yc @ axis, axis)
+        angle = np.arctan2((np.cross(axis, xp) * yp).sum(), (xp * yp).sum())
+        cross = np.array(
+            [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
+        )
+        rotation = (
+            np.cos(angle) * np.eye(3)
+            + np.sin(angle) * cross
+            + (1.0 - np.cos(angle)) * np.outer(axis, axis)
+        )
+        scale = float(((xc @ rotation.T) * yc).sum() / (xc * xc).sum()) if estimate_scale else 1.0
+    return scale, rotation, mean_y - scale * rotation @ mean_x
 
 
 def icp_detailed(
@@ -97,52 +103,82 @@ def icp_detailed(
         raise InputError(f"overlap must be in (0, 1], got {overlap}")
     if max_iterations < 1:
         raise InputError(f"max_iterations must be at least 1, got {max_iterations}")
-    dtype = torch.float64
-    src64, dst64 = src.detach().to(dtype), dst.detach().to(dtype)
-    current = Similarity.identity((), dtype) if init is None else init.detach().to(dtype)
-    if current.batch_shape != ():
+    start = (
+        Similarity.identity((), torch.float64) if init is None else init.detach().to(torch.float64)
+    )
+    if start.batch_shape != ():
         raise InputError("icp init must be a single (unbatched) Similarity")
-
-    extent = float((dst64.amax(0) - dst64.amin(0)).norm()) or 1.0
-    previous = float("inf")
-    error = float("inf")
+    unit_axis = None
+    if axis is not None:
+        check_tensor(axis, "axis", (3,))
+        check_finite(axis, "axis")
+        unit_axis = axis.detach().double().reshape(3).numpy()
+        if not np.linalg.norm(unit_axis) > 1e-12:
+            raise InputError("axis must be a non-zero vector")
+        unit_axis = unit_axis / np.linalg.norm(unit_axis)
+    x, y = src.detach().double().numpy(), dst.detach().double().numpy()
+    scale = float(start.scale)
+    rotation, translation = start.rotation.numpy().copy(), start.translation.numpy().copy()
+    # Each cloud's KD-tree is built once: dst points are matched to the moved src by
+    # taking them into src's frame (where distances are 1/s of dst's).
+    src_tree = cKDTree(x) if direction in ("dst_to_src", "symmetric") else None
+    dst_tree = cKDTree(y) if direction in ("src_to_dst", "symmetric") else None
+    extent = float(np.linalg.norm(y.max(0) - y.min(0))) or 1.0
+    previous = error = float("inf")
     converged = False
     iterations = 0
-    with torch.no_grad():
-        for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
-            moved = current.apply(src64)
-            pair_src, pair_dst, dist = _correspondences(moved, src64, dst64, direction)
-            keep = torch.ones_like(dist, dtype=torch.bool)
-            if overlap < 1:
-                count = max(3, int(round(overlap * dist.shape[0])))
-                keep = torch.zeros_like(keep)
-                keep[dist.topk(count, largest=False).indices] = True
-            if max_distance is not None:
-                keep = keep & (dist <= max_distance * max_distance)
-            if int(keep.sum()) < 3:
-                raise InputError(
-                    "icp: fewer than 3 correspondences within max_distance; the clouds do "
-                    "not overlap under the initial transform"
-                )
-            error = float(dist[keep].mean())
-            if previous < float("inf") and abs(previous - error) <= tolerance * max(
-                previous, 1e-30
-            ):
-                converged = True
-                break
-            previous = error
-            updated = umeyama(
-                pair_src[keep],
-                pair_dst[keep],
-                estimate_scale=estimate_scale,
-                check_degenerate=False,
-                axis=axis,
+    for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
+        pairs_x, pairs_y, distances = [], [], []
+        if src_tree is not None:
+            if scale != 0.0:  # |s R x + t - y| = |s| |x - R^T (y - t) / s|
+                found, index = src_tree.query((y - translation) @ rotation / scale)
+                found = abs(scale) * found
+            else:  # a collapsed fit: every src point sits at t
+                found, index = cKDTree(scale * x @ rotation.T + translation).query(y)
+            pairs_x.append(x[index])
+            pairs_y.append(y)
+            distances.append(found**2)
+        if dst_tree is not None:
+            found, index = dst_tree.query(scale * x @ rotation.T + translation)
+            pairs_x.append(x)
+            pairs_y.append(y[index])
+            distances.append(found**2)
+        pair_x, pair_y = np.concatenate(pairs_x), np.concatenate(pairs_y)
+        dist = np.concatenate(distances)
+        keep = np.ones(dist.shape[0], dtype=bool)
+        if overlap < 1:
+            count = max(3, int(round(overlap * dist.shape[0])))
+            keep[:] = False
+            keep[np.argpartition(dist, count - 1)[:count]] = True
+        if max_distance is not None:
+            keep &= dist <= max_distance * max_distance
+        if int(keep.sum()) < 3:
+            raise InputError(
+                "icp: fewer than 3 correspondences within max_distance; the clouds do "
+                "not overlap under the initial transform"
             )
-            step = _step_size(current, updated, extent)
-            current = updated
-            if step <= tolerance:
-                converged = True
-                break
+        error = float(dist[keep].mean())
+        if previous < float("inf") and abs(previous - error) <= tolerance * max(previous, 1e-30):
+            converged = True
+            break
+        previous = error
+        new_scale, new_rotation, new_translation = _fit(
+            pair_x[keep], pair_y[keep], estimate_scale, unit_axis
+        )
+        # the largest change of the 3x4 [sR | t / extent(dst)] block
+        step = max(
+            float(np.abs(new_scale * new_rotation - scale * rotation).max()),
+            float(np.abs(new_translation - translation).max()) / extent,
+        )
+        scale, rotation, translation = new_scale, new_rotation, new_translation
+        if step <= tolerance:
+            converged = True
+            break
+    current = Similarity(
+        torch.tensor(scale, dtype=torch.float64),
+        torch.from_numpy(rotation),
+        torch.from_numpy(translation),
+    )
     result = current.to(src.dtype)
     return ICPResult(result, error**0.5, iterations, converged)
 

@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import torch
 
+from catpose import backend
 from catpose.errors import InputError
 from catpose.geometry import Similarity, TriangleMesh, axis_angle_to_matrix
 from catpose.losses import geometric_consistency_loss
@@ -178,30 +179,33 @@ def render_and_compare(
 
     best_loss, best_pose, losses, stall = float("inf"), pose, [], 0
     step = 0
-    for step in range(1, iterations + 1):
-        candidate = current()
-        if in_window is not None:
-            out = renderer.render(candidate.apply(vertices), faces, seed=seed + step, window=window)
-            loss = pixel_loss(out, in_window).loss
-        else:
-            loss = geometric_consistency_loss(
-                renderer,
-                candidate.apply(vertices),
-                faces,
-                observed,
-                camera,
-                window,
-                seed=seed + step,
-            ).loss
-        value = float(loss.detach())
-        losses.append(value)
-        if value < best_loss * 0.99:
-            best_loss, best_pose, stall = value, candidate.detach(), 0
-        else:
-            stall += 1
-            if stall >= patience:
-                break
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+    with backend.serial_torch():
+        for step in range(1, iterations + 1):
+            candidate = current()
+            if in_window is not None:
+                out = renderer.render(
+                    vertices, faces, seed=seed + step, window=window, frame=candidate
+                )
+                loss = pixel_loss(out, in_window).loss
+            else:
+                loss = geometric_consistency_loss(
+                    renderer,
+                    candidate.apply(vertices),
+                    faces,
+                    observed,
+                    camera,
+                    window,
+                    seed=seed + step,
+                ).loss
+            value = float(loss.detach())
+            losses.append(value)
+            if value < best_loss * 0.99:
+                best_loss, best_pose, stall = value, candidate.detach(), 0
+            else:
+                stall += 1
+                if stall >= patience:
+                    break
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
     return RefineResult(best_pose, losses, step)

@@ -30,6 +30,6 @@ def visible_points(
 
     renderer, camera, window = crop_renderer.prepare(observed)
     out = renderer.render(
-        similarity.apply(mesh.vertices.to(similarity.dtype)), mesh.faces, seed=0, window=window
+        mesh.vertices.to(similarity.dtype), mesh.faces, seed=0, window=window, frame=similarity
     )
     return lift(out.depth, out.mask, camera, window=out.window)

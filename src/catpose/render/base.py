@@ -10,6 +10,7 @@ from catpose.errors import InputError
 from catpose.geometry._checks import check_finite, check_tensor
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import check_faces
+from catpose.geometry.similarity import Similarity
 
 __all__ = [
     "RenderOutput",
@@ -17,8 +18,10 @@ __all__ = [
     "DepthRenderer",
     "window_around",
     "canonical_transform",
+    "check_frame",
     "check_mesh_input",
     "check_mesh_list",
+    "posed",
 ]
 
 
@@ -80,9 +83,32 @@ class DepthRenderer(Protocol):
         faces: torch.Tensor | None = None,
         seed: int | None = None,
         window: Window | None = None,
+        frame: Similarity | None = None,
     ) -> RenderOutput:
-        """Render camera-frame geometry (metres) to depth; differentiable in ``vertices``."""
+        """Render camera-frame geometry (metres) to depth; differentiable in ``vertices``.
+
+        ``frame``: an object-to-camera similarity; ``vertices`` are then object-frame and
+        rendered as ``frame.apply(vertices)`` (differentiable in ``frame`` too). A renderer
+        may use it to avoid work that only the pose changes (Mitsuba's BVH rebuild)."""
         ...
+
+
+def check_frame(frame: object) -> None:
+    """Raise :class:`InputError` unless ``frame`` is a single (unbatched) Similarity."""
+    if not isinstance(frame, Similarity) or frame.batch_shape != ():
+        raise InputError("frame must be a single (unbatched) catpose.geometry.Similarity")
+
+
+def posed(vertices, frame: Similarity | None):
+    """``vertices`` (a ``(V, 3)`` tensor or a sequence of them) moved by ``frame``
+    (unchanged when it is None): how a renderer without a faster path honours
+    ``render(..., frame=)``."""
+    if frame is None:
+        return vertices
+    check_frame(frame)
+    if isinstance(vertices, torch.Tensor):
+        return frame.apply(vertices.to(frame.dtype))
+    return [frame.apply(v.to(frame.dtype)) for v in vertices]
 
 
 def check_mesh_input(

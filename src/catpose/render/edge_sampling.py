@@ -33,8 +33,10 @@ import torch
 
 from catpose import backend
 from catpose.cache import BoundedCache, content_key
+from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
+from catpose.geometry.similarity import Similarity
 from catpose.render.base import RenderOutput, Window
 
 __all__ = [
@@ -331,24 +333,75 @@ class MitsubaRayCaster:
         self.params = mi.traverse(self.scene)
         self.num_dynamic = len(sizes)
         self._faces: list[torch.Tensor | None] = [None] * len(sizes)  # what Mitsuba holds
+        self._positions: list[torch.Tensor | None] = [None] * len(sizes)  # (float32, flat)
+        self.num_static = len(static_geometry)
+        self._to_scene: torch.Tensor | None = None  # (3, 4) camera -> scene, see update
         ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes]
         self.dynamic_ids = ids[: len(sizes)]
         lookup = np.full(max(ids) + 1, -1, dtype=np.int64)
         lookup[ids] = np.arange(len(ids))
         self._lookup = torch.from_numpy(lookup)
 
-    def update(self, vertices: Sequence[torch.Tensor], faces: Sequence[torch.Tensor]) -> None:
-        """Load new dynamic vertex positions and faces (rebuilds the BVH)."""
+    def update(
+        self,
+        vertices: Sequence[torch.Tensor],
+        faces: Sequence[torch.Tensor],
+        frame: Similarity | None = None,
+    ) -> None:
+        """Load dynamic vertex positions and faces; the BVH is rebuilt only when they
+        differ from what it holds.
+
+        Args:
+            vertices: ``(V, 3)`` per dynamic mesh: camera-frame, or object-frame with
+                ``frame``.
+            faces: ``(F, 3)`` per dynamic mesh.
+            frame: Object-to-camera similarity of the (one) dynamic mesh. Every later
+                cast (:meth:`primary`, :meth:`cast_pixels`, :meth:`cast`) then takes its
+                camera rays into the object's frame instead, so a mesh that only moves
+                is never rebuilt (a rebuild costs about 1.5 us per face). Needs a scene
+                without static geometry (it would move with the mesh).
+
+        Raises:
+            InputError: ``frame`` with static geometry or several dynamic meshes.
+        """
         mi = self._mi
+        if frame is not None and (self.num_static or self.num_dynamic != 1):
+            raise InputError("update(frame=) needs one dynamic mesh and no static geometry")
+        changed = False
         for i, (v, f) in enumerate(zip(vertices, faces, strict=True)):
-            self.params[f"dynamic{i}.vertex_positions"] = mi.Float(
-                aligned_copy(v.detach().float().reshape(-1))
-            )
+            positions = v.detach().float().reshape(-1)
+            held = self._positions[i]
+            if held is None or held.shape != positions.shape or not torch.equal(held, positions):
+                self.params[f"dynamic{i}.vertex_positions"] = mi.Float(aligned_copy(positions))
+                self._positions[i] = positions.clone()
+                changed = True
             loaded = self._faces[i]
             if loaded is None or loaded.shape != f.shape or not torch.equal(loaded, f):
                 self.params[f"dynamic{i}.faces"] = mi.UInt(f.numpy().astype(np.uint32).ravel())
                 self._faces[i] = f.clone()
-        self.params.update()
+                changed = True
+        if changed:
+            self.params.update()
+        if frame is None:
+            self._to_scene = None
+        else:
+            inverse = frame.detach().to(torch.float64).inverse()
+            scaled = inverse.scale * inverse.rotation
+            self._to_scene = torch.cat((scaled, inverse.translation[:, None]), dim=1)
+
+    def _into_scene(self, origin, along, to_scene: torch.Tensor | None):
+        """Ray origins and directions (Dr.Jit ``Vector3f``) mapped by the ``(3, 4)``
+        affine ``to_scene`` (unchanged when None): a ray ``o + t d`` becomes
+        ``A o + b + t A d``, so its hits keep their camera ``t``."""
+        if to_scene is None:
+            return origin, along
+        mi, dr = self._mi, self._dr
+        m = [[dr.opaque(mi.Float, float(x)) for x in row] for row in to_scene.tolist()]
+
+        def linear(v):
+            return mi.Vector3f(*(m[r][0] * v.x + m[r][1] * v.y + m[r][2] * v.z for r in range(3)))
+
+        return linear(origin) + mi.Vector3f(m[0][3], m[1][3], m[2][3]), linear(along)
 
     def primary(
         self,
@@ -374,7 +427,8 @@ class MitsubaRayCaster:
         ``to_scene`` (a ``(3, 4)`` affine ``[A | b]``) maps camera coordinates to the
         scene's: every ray is cast as ``A o + b + t A d``, so a mesh loaded once in its own
         frame is seen as if it were posed by the inverse map (no BVH rebuild per pose).
-        Depths and directions stay the camera's.
+        Depths and directions stay the camera's. Default: the map :meth:`update`'s
+        ``frame`` set (none without it).
         """
         if not jitter and spp != 1:
             raise ValueError("rays through pixel centres need spp=1")
@@ -382,17 +436,9 @@ class MitsubaRayCaster:
         count = window.height * window.width * spp
         index = dr.arange(mi.UInt32, count)
         pixel, d, norm, unit, start = self._rays(index, intrinsics, window, spp, near, seed, jitter)
-        origin, along = unit * start, unit
-        if to_scene is not None:
-            m = [[dr.opaque(mi.Float, float(x)) for x in row] for row in to_scene.tolist()]
-
-            def linear(v):
-                return mi.Vector3f(
-                    *(m[r][0] * v.x + m[r][1] * v.y + m[r][2] * v.z for r in range(3))
-                )
-
-            origin = linear(origin) + mi.Vector3f(m[0][3], m[1][3], m[2][3])
-            along = linear(along)
+        origin, along = self._into_scene(
+            unit * start, unit, self._to_scene if to_scene is None else to_scene
+        )
         ray = mi.Ray3f(origin, along)
         ray.maxt = dr.opaque(mi.Float, far - near) * norm
         hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
@@ -509,7 +555,7 @@ class MitsubaRayCaster:
         u = dr.gather(mi.Float, both, 2 * index)
         v = dr.gather(mi.Float, both, 2 * index + 1)
         _, norm, unit, start = _camera_rays(mi, dr, u, v, intrinsics, near)
-        ray = mi.Ray3f(unit * start, unit)
+        ray = mi.Ray3f(*self._into_scene(unit * start, unit, self._to_scene))
         ray.maxt = dr.opaque(mi.Float, far - near) * norm
         hit = self.scene.ray_intersect_preliminary(ray, coherent=False)
         z = dr.select(hit.is_valid(), (start + hit.t) / norm, dr.inf)
@@ -533,7 +579,11 @@ class MitsubaRayCaster:
         o = [aligned_copy(origins[:, i].detach().float()) for i in range(3)]
         d = [aligned_copy(directions[:, i].detach().float()) for i in range(3)]
         ray = mi.Ray3f(
-            mi.Point3f(*(mi.Float(x) for x in o)), mi.Vector3f(*(mi.Float(x) for x in d))
+            *self._into_scene(
+                mi.Vector3f(*(mi.Float(x) for x in o)),
+                mi.Vector3f(*(mi.Float(x) for x in d)),
+                self._to_scene,
+            )
         )
         ray.maxt = mi.Float(aligned_copy(max_t.detach().float()))
         hit = self.scene.ray_intersect_preliminary(ray, coherent=True)
@@ -695,8 +745,14 @@ def render_edge_sampled(
     near: float,
     far: float,
     seed: int,
+    frame: Similarity | None = None,
 ) -> RenderOutput:
     """Render dynamic meshes (plus the caster's static geometry); see the module doc.
+
+    With ``frame`` (one dynamic mesh, no static geometry) ``vertices`` are object-frame:
+    the caster keeps them loaded and casts its rays into the object's frame
+    (:meth:`MitsubaRayCaster.update`), the derivatives are taken of
+    ``frame.apply(vertices)``.
 
     Torch runs single-threaded meanwhile (:func:`catpose.backend.serial_torch`): the
     torch work between the Dr.Jit kernels is small, and idle torch workers would
@@ -704,14 +760,18 @@ def render_edge_sampled(
     """
     with backend.serial_torch():
         return _render_edge_sampled(
-            caster, vertices, faces, intrinsics, window, spp, boundary, density, near, far, seed
-        )
+            caster, vertices, faces, intrinsics, window, spp, boundary, density, near, far, seed,
+            frame,
+        )  # fmt: skip
 
 
 def _render_edge_sampled(
-    caster, vertices, faces, intrinsics, window, spp, boundary, density, near, far, seed
+    caster, vertices, faces, intrinsics, window, spp, boundary, density, near, far, seed, frame
 ) -> RenderOutput:
     generator = torch.Generator().manual_seed(int(seed))
+    loaded = vertices  # what the caster holds: camera-frame, or object-frame with ``frame``
+    if frame is not None:
+        vertices = [frame.apply(v.to(frame.dtype)) for v in vertices]
     dtype = torch.float64 if any(v.dtype == torch.float64 for v in vertices) else torch.float32
     vertices = [v.to(dtype) for v in vertices]
     h, w = window.height, window.width
@@ -729,7 +789,7 @@ def _render_edge_sampled(
         silhouette = _silhouette_points(
             vertices, faces, intrinsics, window, density, near, generator
         )
-    caster.update(outer, faces)
+    caster.update(outer if frame is None else loaded, faces, frame)
     primary = caster.primary(intrinsics, window, spp, near, far, seed, with_hits=needs_grad)
     # Rows: object coverage, coverage, coverage-weighted depth, depth; (4, H*W).
     images = tuple(x.to(dtype) for x in primary.images)

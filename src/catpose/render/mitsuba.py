@@ -14,7 +14,15 @@ from catpose import backend
 from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh
-from catpose.render.base import RenderOutput, Window, canonical_transform, check_mesh_list
+from catpose.geometry.similarity import Similarity
+from catpose.render.base import (
+    RenderOutput,
+    Window,
+    canonical_transform,
+    check_frame,
+    check_mesh_list,
+    posed,
+)
 from catpose.render.edge_sampling import (
     MitsubaRayCaster,
     aligned_copy,
@@ -206,6 +214,7 @@ class MitsubaDepthRenderer:
         faces: torch.Tensor | Sequence[torch.Tensor],
         seed: int | None = None,
         window: Window | None = None,
+        frame: Similarity | None = None,
     ) -> RenderOutput:
         """Render one or several meshes (plus the static geometry) to depth.
 
@@ -215,6 +224,11 @@ class MitsubaDepthRenderer:
             faces: ``(F, 3)`` integer faces, or a sequence matching ``vertices``.
             seed: Monte Carlo seed (default: a fresh one per call).
             window: Part of the image to render (default: the whole image).
+            frame: Object-to-camera similarity: ``vertices`` are object-frame and are
+                rendered as ``frame.apply(vertices)``, differentiable in both. With the
+                edge estimator, one mesh and no static geometry the BVH then holds the
+                object-frame mesh and is not rebuilt while only ``frame`` changes
+                (refinement loops: a rebuild is ~1.5 us per face, 2-5 ms a template).
 
         Returns:
             :class:`RenderOutput` of the window, float32, differentiable in ``vertices``.
@@ -226,6 +240,13 @@ class MitsubaDepthRenderer:
         mi = backend.mitsuba()
         dr = backend.drjit()
         checked = check_mesh_list(vertices, faces)
+        rigid = frame is not None and self.estimator == "edge" and len(checked) == 1
+        rigid = rigid and not self._static
+        if frame is not None and not rigid:  # no faster path: pose the vertices here
+            moved = posed([v for v, _ in checked], frame)
+            checked = [(v, f) for v, (_, f) in zip(moved, checked, strict=True)]
+        elif rigid:
+            check_frame(frame)
         window = window or Window.full(self.intrinsics)
         if window.width < 1 or window.height < 1:
             raise InputError(f"window must have a positive size, got {window}")
@@ -239,6 +260,7 @@ class MitsubaDepthRenderer:
             return render_edge_sampled(
                 caster, [v for v, _ in checked], [f for _, f in checked], self.intrinsics, window,
                 self.spp, self.boundary, self.silhouette_density, self.near, self.far, seed,
+                frame if rigid else None,
             )  # fmt: skip
         slot = self._slot(window, sizes)
         params = slot.params

@@ -16,7 +16,8 @@ import torch
 from catpose.errors import InputError
 from catpose.geometry._checks import check_finite, check_tensor
 from catpose.geometry.camera import Intrinsics
-from catpose.render.base import RenderOutput, Window
+from catpose.geometry.similarity import Similarity
+from catpose.render.base import RenderOutput, Window, posed
 from catpose.render.soft_common import (
     DEFAULT_MAX_PAIRS,
     enumerate_pixel_pairs,
@@ -68,6 +69,7 @@ class PointRenderer:
         faces: torch.Tensor | None = None,
         seed: int | None = None,
         window: Window | None = None,
+        frame: Similarity | None = None,
     ) -> RenderOutput:
         """Render ``(P, 3)`` camera-frame points; ``faces`` must be None (interface parity).
 
@@ -75,6 +77,7 @@ class PointRenderer:
             :class:`RenderOutput` of the window, differentiable in ``points``.
         """
         del seed
+        points = posed(points, frame)
         if faces is not None:
             raise InputError("the point renderer takes points only; pass faces=None")
         check_tensor(points, "points", (3,))

@@ -24,7 +24,8 @@ import torch
 from catpose.errors import InputError
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
-from catpose.render.base import RenderOutput, Window, check_mesh_list
+from catpose.geometry.similarity import Similarity
+from catpose.render.base import RenderOutput, Window, check_mesh_list, posed
 from catpose.render.soft_common import (
     DEFAULT_MAX_PAIRS,
     enumerate_pixel_pairs,
@@ -86,12 +87,14 @@ class SoftRasterizer:
         faces: torch.Tensor | Sequence[torch.Tensor],
         seed: int | None = None,
         window: Window | None = None,
+        frame: Similarity | None = None,
     ) -> RenderOutput:
         """Render meshes to depth; same contract as :meth:`MitsubaDepthRenderer.render`.
 
         ``seed`` is accepted for interface compatibility (the render is deterministic).
         """
         del seed
+        vertices = posed(vertices, frame)
         meshes = check_mesh_list(vertices, faces)
         dtype = torch.float64 if any(v.dtype == torch.float64 for v, _ in meshes) else torch.float32
         window = window or Window.full(self.intrinsics)
