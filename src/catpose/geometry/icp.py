@@ -44,20 +44,22 @@ def _fit(
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Least-squares ``(s, R, t)`` with ``y ~ s R x + t`` for ``(K, 3)`` float64 pairs
     (unit weights): :func:`~catpose.geometry.umeyama.umeyama`'s closed forms, in NumPy
-    because ICP solves one small problem per iteration and torch's per-call overhead
-    dominated it (4 ms of an iteration on 512 observed points)."""
+    and from the 3x3 ``M = sum xc yc^T`` of the centred pairs, because ICP solves one
+    small problem per iteration and torch's per-call overhead dominated it."""
     mean_x, mean_y = x.mean(0), y.mean(0)
-    xc, yc = x - mean_x, y - mean_y
+    xc = x - mean_x
+    m = xc.T @ (y - mean_y)
     if axis is None:
-        u, sing, vh = np.linalg.svd(yc.T @ xc / len(x))
+        u, sing, vh = np.linalg.svd(m.T)
         sign = np.sign(np.linalg.det(u) * np.linalg.det(vh)) or 1.0
         fix = np.array([1.0, 1.0, sign])
         rotation = u @ (fix[:, None] * vh)
-        scale = float((sing * fix).sum() / (xc * xc).sum(1).mean()) if estimate_scale else 1.0
-    else:  # R about the unit ``axis``: the 2-D Procrustes angle of the parts normal to it
-        xp = xc - np.outer(xc @ axis, axis)
-        yp = yc - np.outer(yc @ axis, axis)
-        angle = np.arctan2((np.cross(axis, xp) * yp).sum(), (xp * yp).sum())
+    else:  # R about the unit ``axis``: maximise cos(t) C + sin(t) S, where on the parts
+        # normal to the axis C = sum xp . yp = tr M - a^T M a and
+        # S = sum (a x xp) . yp = a . sum xc x yc
+        cosine = np.trace(m) - axis @ m @ axis
+        sine = axis @ np.array([m[1, 2] - m[2, 1], m[2, 0] - m[0, 2], m[0, 1] - m[1, 0]])
+        angle = np.arctan2(sine, cosine)
         cross = np.array(
             [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
         )
@@ -66,7 +68,8 @@ def _fit(
             + np.sin(angle) * cross
             + (1.0 - np.cos(angle)) * np.outer(axis, axis)
         )
-        scale = float(((xc @ rotation.T) * yc).sum() / (xc * xc).sum()) if estimate_scale else 1.0
+    # s = sum (R xc) . yc / sum |xc|^2 = tr(R M) / tr(xc^T xc)
+    scale = float(np.trace(rotation @ m) / np.einsum("ij,ij->", xc, xc)) if estimate_scale else 1.0
     return scale, rotation, mean_y - scale * rotation @ mean_x
 
 
