@@ -59,13 +59,16 @@ estimator's differentiable renderer on the per-pixel objective
 observed mask, occluders skipped), kept when it is at least as render-consistent."""
 
 DEFAULT_REFINEMENT = "rc"
-"""The measured best. With the demo model of 5cab8d5 (mAP %, IoU50 / IoU75 / 5deg5cm /
-10deg5cm, score AUC, s/object on 2 cores): on 16 development scenes of the demo's spec
-(seed 3000000, held-out shapes, 139 instances) Ours+rc 88.5 / 52.2 / 86.4 / 87.9, 0.76,
-0.78 against Ours+select 86.9 / 51.8 / 82.9 / 86.4, 0.79, 0.50 and Ours+ICP 73.4 / 40.5 /
-64.7 / 67.9; on the demo's 78 test instances Ours+rc 86.1 / 39.5 / 80.2 / 87.2, 0.73, 0.72
-against Ours+select 84.3 / 43.3 / 76.8 / 80.0, 0.83, 0.42. ``select`` is the faster
-choice (no gradient steps), ``icp`` the fastest that refines."""
+"""The measured best, by a small margin. Over two training draws of the demo model
+(5cab8d5/266bd81 and 2d57cb5) and three sets (the demo's 78 test instances, 16
+development scenes of its spec with 139 instances, 30 tabletop scenes at 640x480 with
+165), Ours+rc is 1.7 points ahead of Ours+select at 10deg5cm on average (mAP %; ahead in
+four of the six, behind by 0.1 and 0.8 in two), e.g. 2d57cb5 on the development scenes
+(IoU50 / IoU75 / 5deg5cm / 10deg5cm, score AUC, s/object on 2 cores) 85.3 / 54.1 / 82.8 /
+86.3, 0.81, 0.40 against 85.2 / 52.2 / 82.8 / 85.3, 0.82, 0.21, and 266bd81 on the demo's
+test scenes 86.1 / 39.5 / 80.2 / 87.2 against 84.3 / 43.3 / 76.8 / 80.0. ``select`` is
+the faster choice (no gradient steps, about half the time), ``icp`` the fastest that
+refines."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
