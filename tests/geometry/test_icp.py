@@ -173,3 +173,15 @@ def test_icp_about_an_axis_recovers_a_turn_and_only_turns_about_it(model_points)
     assert math.degrees(float(geodesic_angle(rotation, truth.rotation))) < 0.5
     torch.testing.assert_close(rotation @ axis, axis, atol=1e-12, rtol=0)
     assert float((result.similarity.translation - truth.translation).norm()) < 0.002
+
+
+def test_icp_rejects_a_batch_of_axes_and_reports_a_degenerate_fit():
+    """Several axes are not one direction; a source of coinciding points has no scale
+    (the fit would be NaN): both are named errors, not NaN poses or index errors."""
+    from catpose.errors import DegenerateInputError
+
+    points = torch.randn(20, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    with pytest.raises(InputError, match="axis"):
+        icp(points, points, axis=torch.ones(2, 3, dtype=torch.float64))
+    with pytest.raises(DegenerateInputError, match="degenerated"):
+        icp(torch.zeros(5, 3, dtype=torch.float64), points, estimate_scale=True)

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from catpose.errors import InputError
+from catpose.errors import DegenerateInputError, InputError
 from catpose.geometry._checks import check_finite, check_tensor
 from catpose.geometry.similarity import Similarity
 
@@ -115,6 +115,8 @@ def icp_detailed(
     if axis is not None:
         check_tensor(axis, "axis", (3,))
         check_finite(axis, "axis")
+        if axis.numel() != 3:
+            raise InputError(f"axis must be one (3,) direction, got {tuple(axis.shape)}")
         unit_axis = axis.detach().double().reshape(3).numpy()
         if not np.linalg.norm(unit_axis) > 1e-12:
             raise InputError("axis must be a non-zero vector")
@@ -165,9 +167,14 @@ def icp_detailed(
             converged = True
             break
         previous = error
-        new_scale, new_rotation, new_translation = _fit(
-            pair_x[keep], pair_y[keep], estimate_scale, unit_axis
-        )
+        with np.errstate(invalid="ignore", divide="ignore"):
+            new_scale, new_rotation, new_translation = _fit(
+                pair_x[keep], pair_y[keep], estimate_scale, unit_axis
+            )
+        if not (np.isfinite(new_scale) and np.isfinite(new_translation).all()):
+            raise DegenerateInputError(
+                "icp: the fit degenerated (the kept pairs' source points coincide)"
+            )
         # the largest change of the 3x4 [sR | t / extent(dst)] block
         step = max(
             float(np.abs(new_scale * new_rotation - scale * rotation).max()),
