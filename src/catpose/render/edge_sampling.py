@@ -382,12 +382,10 @@ class MitsubaRayCaster:
                 changed = True
         if changed:
             self.params.update()
-        if frame is None:
-            self._to_scene = None
-        else:
-            inverse = frame.detach().to(torch.float64).inverse()
-            scaled = inverse.scale * inverse.rotation
-            self._to_scene = torch.cat((scaled, inverse.translation[:, None]), dim=1)
+        # camera -> object: the [sR | t] rows of the inverse similarity
+        self._to_scene = (
+            None if frame is None else frame.detach().to(torch.float64).inverse().matrix()[:3]
+        )
 
     def _into_scene(self, origin, along, to_scene: torch.Tensor | None):
         """Ray origins and directions (Dr.Jit ``Vector3f``) mapped by the ``(3, 4)``

@@ -265,9 +265,7 @@ def visible_points_posed(
         found = (vertices.clone(), faces.clone(), caster)
         _POSED_CASTERS.put(cache_key, found)
     caster = found[2]
-    inverse = pose.inverse()
-    a = inverse.scale * inverse.rotation  # camera -> object: x' = a x + b
-    to_scene = torch.cat((a, inverse.translation[:, None]), dim=1)
+    to_scene = pose.inverse().matrix()[:3]  # camera -> object: [sR | t] of the inverse
     return _cast_box(caster, box, intrinsics, 2.0 * float(posed[:, 2].max()) + 1.0, to_scene)
 
 
