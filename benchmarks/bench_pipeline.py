@@ -107,6 +107,12 @@ def main() -> None:
     print(
         f"{'ours+icp per object':<40} {total * 1e3:8.1f} ms  (target <= 500 ms: {'met' if total <= 0.5 else 'missed'})"
     )
+    rc = times["ours+rc (whole estimate)"]
+    print(
+        f"{'ours+rc per object':<40} {rc * 1e3:8.1f} ms  (target <= 300 ms: {'met' if rc <= 0.3 else 'missed'}; "
+        "untrained networks on a synthetic mug: the Adam steps stop when the loss stalls, so "
+        "the evaluation's s/object on real scenes is the number that counts)"
+    )
     if not args.no_startup:
         _startup(config, estimator, args.threads)
 

@@ -22,6 +22,7 @@ from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
+    SCORE_TOLERANCE,
     TURNS,
     UPRIGHT_TURNS,
     PixelObservation,
@@ -95,8 +96,9 @@ class PoseResult:
         size: ``(3,)`` metric extents of the deformed mesh.
         mesh: The deformed template, normalised object frame.
         score: Confidence in ``[0, 1]``: :func:`catpose.refine.consistency` of the
-            visible points with the observation (0 when nothing of the posed mesh is
-            visible); the evaluation ranks detections by it.
+            visible points with the observation at the estimator's ``score_tolerance``
+            (0 when nothing of the posed mesh is visible); the evaluation ranks
+            detections by it.
         category: The category.
         visible: Points lifted from the rendered pose (camera frame).
     """
@@ -169,6 +171,12 @@ class PoseEstimator:
             (:meth:`estimate`, :meth:`estimate_frame`) and keep poses upright on it,
             with every refinement and without one (see ``up`` in
             :meth:`estimate_points`).
+        score_tolerance: Inlier tolerance (fraction of the object's diagonal) of the
+            reported ``score`` (default :data:`catpose.refine.SCORE_TOLERANCE`; the
+            choice among hypotheses always uses :data:`catpose.refine.DEFAULT_TOLERANCE`).
+
+    Raises:
+        ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.
     """
 
     def __init__(
@@ -179,9 +187,13 @@ class PoseEstimator:
         refine: str = DEFAULT_REFINEMENT,
         renderer: str | None = None,
         support: bool = True,
+        score_tolerance: float = SCORE_TOLERANCE,
     ):
         if refine not in REFINEMENTS:
             raise ConfigError(f"refine must be one of {', '.join(REFINEMENTS)}, got {refine!r}")
+        if not score_tolerance > 0:
+            raise ConfigError(f"score_tolerance must be positive, got {score_tolerance}")
+        self.score_tolerance = float(score_tolerance)
         self.deform_net = deform_net.eval()
         self.registration_net = registration_net.eval()
         self.config, self.refine, self.support = config, refine, bool(support)
@@ -195,6 +207,7 @@ class PoseEstimator:
         refine: str = DEFAULT_REFINEMENT,
         renderer: str | None = None,
         support: bool = True,
+        score_tolerance: float = SCORE_TOLERANCE,
     ) -> PoseEstimator:
         """Load ``RUN/register/best.ckpt`` (or a checkpoint file given directly)."""
         from catpose.train.checkpoints import load_checkpoint
@@ -220,7 +233,7 @@ class PoseEstimator:
             raise ConfigError(
                 f"{path}: checkpoint does not fit the networks of its config ({exc})"
             ) from None
-        return cls(deform, registration, config, refine, renderer, support)
+        return cls(deform, registration, config, refine, renderer, support, score_tolerance)
 
     def _crop_renderer(self, intrinsics: Intrinsics):
         from catpose.render.crops import crop_renderer_for
@@ -328,7 +341,6 @@ class PoseEstimator:
                 seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
             return pose, seen
 
-        score = None
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
         elif self.refine in ("select", "rc"):
@@ -366,8 +378,9 @@ class PoseEstimator:
                     similarity, visible, score = refined, seen, polished
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
-        if score is None:  # selection scored its pick already
-            score = consistency(visible, observed.double(), float(similarity.scale)).score
+        score = consistency(
+            visible, observed.double(), float(similarity.scale), self.score_tolerance
+        ).score
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
             similarity, float(similarity.scale) * extents, mesh, score, info.name, visible

@@ -48,13 +48,13 @@ __all__ = ["ABLATION_KINDS", "METHODS", "PROTOCOLS", "MethodResult", "Evaluation
 def _icp_score(crops: dict, intrinsics, pose: Similarity, mesh, points: torch.Tensor) -> float:
     """The ICP baseline's score: the same consistency as the learned methods', from the
     visible points of its posed template rendered by Mitsuba in the object's crop."""
-    from catpose.refine import consistency, visible_points
+    from catpose.refine import SCORE_TOLERANCE, consistency, visible_points
     from catpose.render.crops import crop_renderer_for
 
     if intrinsics not in crops:
         crops[intrinsics] = crop_renderer_for("mitsuba", intrinsics)
     visible = visible_points(crops[intrinsics], pose, mesh, points)
-    return consistency(visible, points, float(pose.scale)).score
+    return consistency(visible, points, float(pose.scale), SCORE_TOLERANCE).score
 
 
 def _perturbed_instance(mesh, key: str, strength: float):

@@ -14,7 +14,12 @@ evaluation).
 - :func:`consistency`: the instance's ``score`` in [0, 1].
 """
 
-from catpose.refine.consistency import DEFAULT_TOLERANCE, Consistency, consistency
+from catpose.refine.consistency import (
+    DEFAULT_TOLERANCE,
+    SCORE_TOLERANCE,
+    Consistency,
+    consistency,
+)
 from catpose.refine.handle import HANDLE_CATEGORIES, Handle, find_handle
 from catpose.refine.hypotheses import (
     TURNS,
@@ -44,6 +49,7 @@ __all__ = [
     "PixelLoss",
     "PixelObservation",
     "RefineResult",
+    "SCORE_TOLERANCE",
     "SUPPORT_THRESHOLD",
     "Selection",
     "TURNS",

@@ -20,7 +20,7 @@ import torch
 from catpose.errors import InputError
 from catpose.geometry import nearest_neighbors
 
-__all__ = ["Consistency", "DEFAULT_TOLERANCE", "consistency"]
+__all__ = ["Consistency", "DEFAULT_TOLERANCE", "SCORE_TOLERANCE", "consistency"]
 
 DEFAULT_TOLERANCE = 0.03
 """Inlier distance as a fraction of the object's bounding-box diagonal (3 % of a 20 cm
@@ -28,7 +28,20 @@ mug is 6 mm: above the sensor noise of the synthetic structured-light depth, bel
 displacement a 10 deg rotation causes at the object's rim). The crop renderer draws an
 object in at most ``window`` (64) pixels across, so its visible points lie about 1 % of
 the diagonal apart: a right pose's points are within the tolerance of the observation's
-whatever the resolution of either."""
+whatever the resolution of either.
+
+This tolerance tells hypotheses of one instance apart (:func:`catpose.refine.
+select_hypothesis`, render-and-compare's keep-or-not, the self-training filter and the
+validation criterion); the score an estimate reports uses :data:`SCORE_TOLERANCE`."""
+
+SCORE_TOLERANCE = 0.05
+"""Inlier distance (fraction of the diagonal) of the ``score`` an estimate reports, which
+ranks estimates of *different* instances (AP, ``catpose estimate``). Looser than
+:data:`DEFAULT_TOLERANCE`, so that a deformed template's residual shape error (a few mm)
+weighs less than a wrong pose: on the development scenes (139 instances, not the test
+scenes) the ROC AUC of the score for "within 10 deg / 5 cm" is, at 3 % / 5 % / 8 %,
+Ours+rc 0.81 / 0.90 / 0.90, Ours+select 0.82 / 0.91 / 0.88, Ours+ICP 0.87 / 0.88 / 0.87,
+Ours 0.80 / 0.85 / 0.89."""
 
 
 class Consistency(NamedTuple):

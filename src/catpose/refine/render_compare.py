@@ -122,7 +122,7 @@ def render_and_compare(
     rotation_lr: float = 0.01,
     translation_lr: float = 0.0015,
     scale_lr: float = 0.01,
-    patience: int = 6,
+    patience: int = 5,
     seed: int = 0,
     axis: torch.Tensor | None = None,
     pixels: PixelObservation | None = None,
@@ -157,25 +157,32 @@ def render_and_compare(
         factor = int(round(crop_renderer.intrinsics.fx / camera.fx))
         in_window = observation_in_window(pixels, window, factor)
     vertices, faces = mesh.vertices.double(), mesh.faces
+    turns = 3
     if axis is not None:  # the turn's axis in the object frame, where the correction acts
         local_axis = pose.rotation.T @ (axis.double() / axis.double().norm())
-        angle = torch.zeros((), dtype=torch.float64, requires_grad=True)
-    else:
-        angle = torch.zeros(3, dtype=torch.float64, requires_grad=True)
-    shift = torch.zeros(3, dtype=torch.float64, requires_grad=True)
-    log_scale = torch.zeros((), dtype=torch.float64, requires_grad=True)
-    optimizer = torch.optim.Adam(
-        [
-            {"params": [angle], "lr": rotation_lr},
-            {"params": [shift], "lr": translation_lr},
-            {"params": [log_scale], "lr": scale_lr},
-        ]
+        cross = torch.linalg.cross(torch.eye(3, dtype=torch.float64), local_axis[None], dim=-1)
+        cross_squared, identity = cross @ cross, torch.eye(3, dtype=torch.float64)
+        turns = 1
+    # One vector of every correction in units of its step size: Adam's steps do not
+    # depend on a gradient's scale, so this is Adam with one step size per part.
+    step_sizes = torch.tensor(
+        [rotation_lr] * turns + [translation_lr] * 3 + [scale_lr], dtype=torch.float64
     )
+    unit = torch.zeros(turns + 4, dtype=torch.float64, requires_grad=True)
+    optimizer = torch.optim.Adam([unit], lr=1.0)
 
     def current() -> Similarity:
-        omega = angle * local_axis if axis is not None else angle
-        rotation = pose.rotation @ axis_angle_to_matrix(omega)
-        return Similarity(pose.scale * torch.exp(log_scale), rotation, pose.translation + shift)
+        correction = unit * step_sizes
+        if axis is not None:  # Rodrigues' formula for the turn about local_axis
+            angle = correction[0]
+            turn = identity + torch.sin(angle) * cross + (1 - torch.cos(angle)) * cross_squared
+        else:
+            turn = axis_angle_to_matrix(correction[:3])
+        return Similarity(
+            pose.scale * torch.exp(correction[-1]),
+            pose.rotation @ turn,
+            pose.translation + correction[turns : turns + 3],
+        )
 
     best_loss, best_pose, losses, stall = float("inf"), pose, [], 0
     step = 0

@@ -348,10 +348,16 @@ class RegisterStage:
         """Pseudo-poses of ``train_data`` by the current network, as inference makes them
         (:class:`~catpose.pipeline.PoseEstimator` with ``self_training.refine``)."""
         from catpose.pipeline import PoseEstimator
+        from catpose.refine import DEFAULT_TOLERANCE
 
         net = _unwrap(self.net)
+        # Scored as hypotheses are (3 % of the diagonal), the score the threshold was set on.
         estimator = PoseEstimator(
-            self.deform_net, net, self.config, refine=self.config.register.self_training.refine
+            self.deform_net,
+            net,
+            self.config,
+            refine=self.config.register.self_training.refine,
+            score_tolerance=DEFAULT_TOLERANCE,
         )
         try:
             return pseudo_label(estimator, train_data, progress, description)

@@ -1,0 +1,89 @@
+"""The score an estimate reports: the consistency F-score at the estimator's
+``score_tolerance``, checked against brute-force nearest distances; the pose does not
+depend on it; the self-training filter keeps the hypotheses' tolerance."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from catpose.errors import ConfigError
+from catpose.pipeline import PoseEstimator
+from catpose.refine import DEFAULT_TOLERANCE, SCORE_TOLERANCE
+from catpose.train import RegisterStage, load_checkpoint, load_config
+from catpose.train.datasets import training_datasets
+
+SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
+
+
+def _f_score_brute_force(visible: torch.Tensor, observed: torch.Tensor, radius: float) -> float:
+    """F-score of the inlier fractions from the full distance matrix (no KD-tree)."""
+    distances = torch.cdist(observed.double(), visible.double())
+    precision = float((distances.min(1).values <= radius).double().mean())
+    recall = float((distances.min(0).values <= radius).double().mean())
+    return 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+
+
+@pytest.fixture(scope="module")
+def stage_and_crops(crops, smoke_run):
+    config = load_config(SMOKE)
+    train, _ = training_datasets(config, crops)
+    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
+    return stage, train
+
+
+@pytest.mark.parametrize("refine", ["icp", "select"])
+def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alone(
+    stage_and_crops, refine
+):
+    stage, train = stage_and_crops
+    estimators = {
+        tolerance: PoseEstimator(
+            stage.deform_net, stage.net.eval(), stage.config, refine, score_tolerance=tolerance
+        )
+        for tolerance in (DEFAULT_TOLERANCE, SCORE_TOLERANCE)
+    }
+    checked = 0
+    for index in range(len(train)):
+        item = train[index]
+        observed = item["points"].double()
+        results = {
+            tolerance: estimator.estimate_points(
+                observed, item["intrinsics"], item["category"], seed=index
+            )
+            for tolerance, estimator in estimators.items()
+        }
+        tight, loose = results[DEFAULT_TOLERANCE], results[SCORE_TOLERANCE]
+        assert torch.equal(tight.similarity.matrix(), loose.similarity.matrix())
+        diagonal = float(tight.similarity.scale)
+        for tolerance, result in results.items():
+            expected = _f_score_brute_force(result.visible, observed, tolerance * diagonal)
+            assert result.score == pytest.approx(expected, abs=1e-12)
+        assert loose.score >= tight.score
+        checked += loose.score > tight.score
+    assert checked > 0  # the two tolerances do differ on these crops
+
+
+def test_pseudo_labels_are_scored_at_the_hypotheses_tolerance(stage_and_crops):
+    stage, train = stage_and_crops
+    pseudo = stage.label_training_crops(train)
+    estimator = PoseEstimator(
+        stage.deform_net,
+        stage.net.eval(),
+        stage.config,
+        stage.config.register.self_training.refine,
+        score_tolerance=DEFAULT_TOLERANCE,
+    )
+    for index in range(len(train)):
+        item = train[index]
+        result = estimator.estimate_points(
+            item["points"].double(), item["intrinsics"], item["category"], seed=index
+        )
+        assert float(pseudo.scores[index]) == pytest.approx(result.score, abs=1e-12)
+
+
+@pytest.mark.parametrize("tolerance", [0.0, -0.05, float("nan")])
+def test_a_score_tolerance_that_is_not_positive_is_refused(stage_and_crops, tolerance):
+    stage, _ = stage_and_crops
+    with pytest.raises(ConfigError, match="score_tolerance must be positive"):
+        PoseEstimator(stage.deform_net, stage.net, stage.config, score_tolerance=tolerance)
