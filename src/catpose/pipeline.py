@@ -67,9 +67,10 @@ development scenes of its spec with 139 instances, 30 tabletop scenes at 640x480
 four of the six, behind by 0.1 and 0.8 in two), e.g. 2d57cb5 on the development scenes
 (IoU50 / IoU75 / 5deg5cm / 10deg5cm, score AUC, s/object on 2 cores) 85.3 / 54.1 / 82.8 /
 86.3, 0.81, 0.40 against 85.2 / 52.2 / 82.8 / 85.3, 0.82, 0.21, and 266bd81 on the demo's
-test scenes 86.1 / 39.5 / 80.2 / 87.2 against 84.3 / 43.3 / 76.8 / 80.0. ``select`` is
-the faster choice (no gradient steps, about half the time), ``icp`` the fastest that
-refines."""
+test scenes 86.1 / 39.5 / 80.2 / 87.2 against 84.3 / 43.3 / 76.8 / 80.0. With d8850d7's
+inference (score at 5 %, patience 5) it is 0.8-0.9 ahead on each of the three sets (2d57cb5's
+draw), at 0.26-0.32 s/object. ``select`` is the faster choice (no gradient steps, 0.5-0.7
+of the time), ``icp`` the fastest that refines."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
