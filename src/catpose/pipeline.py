@@ -98,8 +98,9 @@ class PoseResult:
         mesh: The deformed template, normalised object frame.
         score: Confidence in ``[0, 1]``: :func:`catpose.refine.consistency` of the
             visible points with the observation at the estimator's ``score_tolerance``
-            (0 when nothing of the posed mesh is visible); the evaluation ranks
-            detections by it.
+            (0 when nothing of the posed mesh is visible), for ``refine="rc"`` times
+            the :func:`catpose.refine.silhouette_overlap` of the kept pose's render with
+            the observed mask; the evaluation ranks detections by it.
         category: The category.
         visible: Points lifted from the rendered pose (camera frame).
     """
@@ -342,6 +343,7 @@ class PoseEstimator:
                 seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
             return pose, seen
 
+        overlap = None
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
         elif self.refine in ("select", "rc"):
@@ -364,7 +366,7 @@ class PoseEstimator:
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
                 with torch.enable_grad():
-                    refined = render_and_compare(
+                    refinement = render_and_compare(
                         similarity,
                         mesh,
                         observed,
@@ -372,16 +374,20 @@ class PoseEstimator:
                         seed=seed,
                         axis=axis,
                         pixels=pixels,
-                    ).similarity
+                    )
+                refined, overlap = refinement.similarity, refinement.start_overlap
                 seen = self.visible_points(refined, mesh, observed.double(), intrinsics)
                 polished = consistency(seen, observed.double(), float(refined.scale)).score
                 if polished >= score:  # keep the more render-consistent of the two
                     similarity, visible, score = refined, seen, polished
+                    overlap = refinement.overlap
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         score = consistency(
             visible, observed.double(), float(similarity.scale), self.score_tolerance
         ).score
+        if overlap is not None:  # rc compared images: their silhouettes' agreement too
+            score *= overlap
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
             similarity, float(similarity.scale) * extents, mesh, score, info.name, visible

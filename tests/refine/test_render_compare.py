@@ -206,3 +206,65 @@ def test_per_pixel_refinement_recovers_a_perturbation_behind_an_occluder():
     assert aware[2] < 0.5 * unaware[2], (aware, unaware)
     chamfer = errors(None)
     assert aware[0] < 0.5 * chamfer[0], (aware, chamfer)
+
+
+def test_silhouette_overlap_is_the_iou_over_the_compared_pixels_by_hand():
+    """4 x 4 window: rendered columns 0-1 (depth 1 m), observed instance columns 1-2. All
+    known: IoU 4 / 12. Something observed 0.5 m in front over column 0 (not the
+    instance): occluded, skipped, 4 / 8. Column 2 unknown instead: 4 / 8; half known:
+    4 / 10. Nothing rendered or observed: 0."""
+    from catpose.refine import WindowObservation, silhouette_overlap
+    from catpose.render.base import RenderOutput, Window
+
+    zeros = torch.zeros(4, 4, dtype=torch.float64)
+    shown = zeros.clone()
+    shown[:, :2] = 1.0
+    render = RenderOutput(shown * 1.0, shown, shown, shown * 1.0, Window(0, 0, 4, 4))
+    instance = zeros.clone()
+    instance[:, 1:3] = 1.0
+    known = torch.ones(4, 4, dtype=torch.float64)
+    plain = WindowObservation(instance, instance * 1.0, zeros, known)
+    assert silhouette_overlap(render, plain) == pytest.approx(4 / 12)
+    front = zeros.clone()
+    front[:, 0] = 0.5
+    assert silhouette_overlap(render, plain._replace(front=front)) == pytest.approx(4 / 8)
+    unknown = known.clone()
+    unknown[:, 2] = 0.0
+    assert silhouette_overlap(render, plain._replace(known=unknown)) == pytest.approx(4 / 8)
+    unknown[:, 2] = 0.5
+    assert silhouette_overlap(render, plain._replace(known=unknown)) == pytest.approx(4 / 10)
+    empty = RenderOutput(zeros, zeros, zeros, zeros, Window(0, 0, 4, 4))
+    assert silhouette_overlap(empty, plain._replace(instance=zeros)) == 0.0
+
+
+def test_refinement_reports_how_well_its_start_and_its_result_overlap_the_mask():
+    """The compact camera of :func:`_occluded_case` behind its box, a wall behind both
+    (so the pixels around the object are known to show something else): the refined
+    pose's silhouette agrees better with the observed mask than the start's, the truth's
+    agrees best; without images there is no overlap."""
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+
+    mesh, truth, start, _, _, up = _occluded_case()
+    box = trimesh.creation.box(extents=(0.05, 0.3, 0.02))
+    box.apply_translation((float(truth.translation[0]) - 0.055, 0.0, 0.5))
+    wall = trimesh.creation.box(extents=(3.0, 3.0, 0.01))
+    wall.apply_translation((0.0, 0.0, 0.9))
+    depth, owner = _ray_cast_scene(
+        [(truth.apply(mesh.vertices.double()), mesh.faces)]
+        + [(torch.tensor(b.vertices), torch.tensor(b.faces)) for b in (box, wall)]
+    )
+    mask = owner == 0
+    observed = backproject(depth, INTRINSICS, mask)
+    pixels = pixel_observation(depth, mask)
+
+    def refined(pose, iterations):  # (no early stop: this start's loss plateaus a while)
+        return render_and_compare(pose, mesh, observed, _crops("mitsuba"), iterations=iterations,
+                                  patience=iterations, axis=up, pixels=pixels)  # fmt: skip
+
+    result, at_truth = refined(start, 40), refined(truth, 1)
+    assert 0.0 < result.start_overlap < result.overlap <= 1.0, result
+    assert result.overlap > 0.95 and at_truth.start_overlap > 0.95, (result, at_truth)
+    assert at_truth.start_overlap > result.start_overlap
+    lifted = render_and_compare(start, mesh, observed, _crops("mitsuba"), iterations=2)
+    assert lifted.overlap is None and lifted.start_overlap is None

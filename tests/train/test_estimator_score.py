@@ -1,6 +1,7 @@
 """The score an estimate reports: the consistency F-score at the estimator's
-``score_tolerance``, checked against brute-force nearest distances; the pose does not
-depend on it; the self-training filter keeps the hypotheses' tolerance."""
+``score_tolerance`` (times the silhouette overlap for ``rc``), checked against
+brute-force nearest distances; the pose does not depend on it; the self-training filter
+keeps the hypotheses' tolerance."""
 
 from pathlib import Path
 
@@ -32,10 +33,12 @@ def stage_and_crops(crops, smoke_run):
     return stage, train
 
 
-@pytest.mark.parametrize("refine", ["icp", "select"])
+@pytest.mark.parametrize("refine", ["icp", "select", "rc"])
 def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alone(
     stage_and_crops, refine
 ):
+    """icp/select: the score is the F-score; rc: the F-score times the silhouette overlap
+    of the kept pose's render, the same factor at either tolerance (the same pose)."""
     stage, train = stage_and_crops
     estimators = {
         tolerance: PoseEstimator(
@@ -43,8 +46,8 @@ def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alo
         )
         for tolerance in (DEFAULT_TOLERANCE, SCORE_TOLERANCE)
     }
-    checked = 0
-    for index in range(len(train)):
+    checked, overlaps = 0, []
+    for index in range(min(len(train), 6 if refine == "rc" else len(train))):
         item = train[index]
         observed = item["points"].double()
         results = {
@@ -56,12 +59,22 @@ def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alo
         tight, loose = results[DEFAULT_TOLERANCE], results[SCORE_TOLERANCE]
         assert torch.equal(tight.similarity.matrix(), loose.similarity.matrix())
         diagonal = float(tight.similarity.scale)
+        factors = []
         for tolerance, result in results.items():
             expected = _f_score_brute_force(result.visible, observed, tolerance * diagonal)
-            assert result.score == pytest.approx(expected, abs=1e-12)
+            if refine == "rc":
+                assert 0.0 <= result.score <= expected + 1e-12
+                factors.append(result.score / expected if expected > 0 else None)
+            else:
+                assert result.score == pytest.approx(expected, abs=1e-12)
+        if refine == "rc" and None not in factors:
+            assert factors[0] == pytest.approx(factors[1], rel=1e-9)
+            overlaps.append(factors[0])
         assert loose.score >= tight.score
         checked += loose.score > tight.score
     assert checked > 0  # the two tolerances do differ on these crops
+    if refine == "rc":  # the overlap is there: below 1 where the render spills over
+        assert overlaps and min(overlaps) < 1.0 - 1e-9, overlaps
 
 
 def test_pseudo_labels_are_scored_at_the_hypotheses_tolerance(stage_and_crops):

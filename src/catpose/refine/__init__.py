@@ -36,7 +36,13 @@ from catpose.refine.pixels import (
     pixel_observation,
     points_observation,
 )
-from catpose.refine.render_compare import PixelLoss, RefineResult, pixel_loss, render_and_compare
+from catpose.refine.render_compare import (
+    PixelLoss,
+    RefineResult,
+    pixel_loss,
+    render_and_compare,
+    silhouette_overlap,
+)
 from catpose.refine.support import SUPPORT_THRESHOLD, support_plane, upright
 from catpose.refine.visibility import visible_points
 
@@ -64,6 +70,7 @@ __all__ = [
     "refine_with_icp",
     "render_and_compare",
     "select_hypothesis",
+    "silhouette_overlap",
     "support_plane",
     "turned",
     "upright",

@@ -38,6 +38,7 @@ __all__ = [
     "RefineResult",
     "pixel_loss",
     "render_and_compare",
+    "silhouette_overlap",
 ]
 
 DEPTH_SCALE = 0.01
@@ -85,17 +86,7 @@ def pixel_loss(
     """
     coverage = render.mask.double()
     weighted = render.weighted_depth.double()
-    covered = coverage.detach() > 1e-3
-    rendered_depth = torch.where(
-        covered, weighted.detach() / coverage.detach().clamp_min(1e-3), torch.zeros_like(weighted)
-    )
-    occluded = (
-        covered
-        & (observation.front > 0)
-        & (observation.front < rendered_depth - occlusion_margin)
-        & (observation.instance < 0.5)
-    )
-    weight = observation.known * (~occluded).double()
+    weight, occluded = _compared_pixels(render, observation, occlusion_margin)
     area = observation.instance.sum().clamp_min(1.0)
     silhouette = (weight * (coverage - observation.instance) ** 2).sum() / area
     has_depth = observation.depth > 0
@@ -104,13 +95,67 @@ def pixel_loss(
     return PixelLoss(silhouette + depth, silhouette, depth, int(occluded.sum()))
 
 
+def _compared_pixels(
+    render: RenderOutput, observation: WindowObservation, occlusion_margin: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(weight, occluded)``, ``(h, w)`` each: how much each pixel counts in the
+    silhouette comparison (its known fraction, 0 where occluded) and the occluded pixels
+    (covered by the render, something else observed more than ``occlusion_margin`` in
+    front of it, not the instance's). Detached."""
+    coverage = render.mask.detach().double()
+    covered = coverage > 1e-3
+    rendered_depth = torch.where(
+        covered,
+        render.weighted_depth.detach().double() / coverage.clamp_min(1e-3),
+        torch.zeros_like(coverage),
+    )
+    occluded = (
+        covered
+        & (observation.front > 0)
+        & (observation.front < rendered_depth - occlusion_margin)
+        & (observation.instance < 0.5)
+    )
+    return observation.known * (~occluded).double(), occluded
+
+
+def silhouette_overlap(
+    render: RenderOutput,
+    observation: WindowObservation,
+    occlusion_margin: float = OCCLUSION_MARGIN,
+) -> float:
+    """Intersection over union of the rendered silhouette (coverage above 1/2) and the
+    observed instance mask (above 1/2 of the pixel's block) over the pixels
+    :func:`pixel_loss` compares (each weighted by its known fraction; occluded pixels
+    skipped). 0 when both are empty there.
+
+    Args:
+        render: A render of the window (``(h, w)`` images).
+        observation: The observation pooled onto the same window.
+        occlusion_margin: Depth margin of the occluder test, metres.
+    """
+    weight, _ = _compared_pixels(render, observation, occlusion_margin)
+    shown = render.mask.detach() > 0.5
+    seen = observation.instance > 0.5
+    union = float((weight * (shown | seen).double()).sum())
+    return float((weight * (shown & seen).double()).sum()) / union if union > 0 else 0.0
+
+
 @dataclass(frozen=True)
 class RefineResult:
-    """Attributes: the refined pose, the loss history, iterations run."""
+    """Attributes:
+    similarity: The refined pose (the best of the steps).
+    losses: The loss of every step.
+    iterations: Steps run.
+    overlap: :func:`silhouette_overlap` of ``similarity``'s render (None without
+        ``pixels``).
+    start_overlap: The same of the starting pose's render (None without ``pixels``).
+    """
 
     similarity: Similarity
     losses: list[float]
     iterations: int
+    overlap: float | None = None
+    start_overlap: float | None = None
 
 
 def render_and_compare(
@@ -185,7 +230,7 @@ def render_and_compare(
         )
 
     best_loss, best_pose, losses, stall = float("inf"), pose, [], 0
-    step = 0
+    step, overlap, start_overlap = 0, None, None
     with backend.serial_torch():
         for step in range(1, iterations + 1):
             candidate = current()
@@ -194,6 +239,8 @@ def render_and_compare(
                     vertices, faces, seed=seed + step, window=window, frame=candidate
                 )
                 loss = pixel_loss(out, in_window).loss
+                if step == 1:
+                    start_overlap = overlap = silhouette_overlap(out, in_window)
             else:
                 loss = geometric_consistency_loss(
                     renderer,
@@ -208,6 +255,8 @@ def render_and_compare(
             losses.append(value)
             if value < best_loss * 0.99:
                 best_loss, best_pose, stall = value, candidate.detach(), 0
+                if in_window is not None and step > 1:
+                    overlap = silhouette_overlap(out, in_window)
             else:
                 stall += 1
                 if stall >= patience:
@@ -215,4 +264,4 @@ def render_and_compare(
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-    return RefineResult(best_pose, losses, step)
+    return RefineResult(best_pose, losses, step, overlap, start_overlap)
