@@ -41,7 +41,9 @@ ranks estimates of *different* instances (AP, ``catpose estimate``). Looser than
 weighs less than a wrong pose: on the development scenes (139 instances, not the test
 scenes) the ROC AUC of the score for "within 10 deg / 5 cm" is, at 3 % / 5 % / 8 %,
 Ours+rc 0.81 / 0.90 / 0.90, Ours+select 0.82 / 0.91 / 0.88, Ours+ICP 0.87 / 0.88 / 0.87,
-Ours 0.80 / 0.85 / 0.89."""
+Ours 0.80 / 0.85 / 0.89. Ours+rc's score multiplies it by the silhouette overlap of its
+render with the observed mask (:func:`catpose.refine.silhouette_overlap`,
+:class:`catpose.pipeline.PoseEstimator`)."""
 
 
 class Consistency(NamedTuple):
