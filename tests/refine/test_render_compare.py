@@ -154,18 +154,23 @@ def _ray_cast_scene(meshes, camera=INTRINSICS):
     return torch.tensor(depth.reshape(shape)), torch.tensor(ids.reshape(shape))
 
 
-def _occluded_case():
+def _occluded_case(wall: bool = False):
     """The compact camera at the truth of :func:`_case`, a box in front hiding its left
-    part, observed by trimesh ray casting; a start turned 12 deg about the true up,
-    1.1 cm and 6 % in scale away."""
+    part (and with ``wall`` a wall behind both, so that the pixels around the object are
+    known to show something else), observed by trimesh ray casting; a start turned 12 deg
+    about the true up, 1.1 cm and 6 % in scale away."""
     mesh = _fixed_mesh(Path(__file__).parent / "data" / "compact_camera.obj")
     truth, _, _ = _case(mesh)
     box = trimesh.creation.box(extents=(0.05, 0.3, 0.02))
     box.apply_translation((float(truth.translation[0]) - 0.055, 0.0, 0.5))
+    others = [box]
+    if wall:
+        others.append(trimesh.creation.box(extents=(3.0, 3.0, 0.01)))
+        others[-1].apply_translation((0.0, 0.0, 0.9))
     depth, owner = _ray_cast_scene(
-        [(truth.apply(mesh.vertices.double()), mesh.faces),
-         (torch.tensor(box.vertices), torch.tensor(box.faces))]
-    )  # fmt: skip
+        [(truth.apply(mesh.vertices.double()), mesh.faces)]
+        + [(torch.tensor(b.vertices), torch.tensor(b.faces)) for b in others]
+    )
     mask = owner == 0
     assert 0 < int(mask.sum()) and int((owner == 1).sum()) > 100
     up = truth.rotation[:, 1]
@@ -238,23 +243,13 @@ def test_silhouette_overlap_is_the_iou_over_the_compared_pixels_by_hand():
 
 
 def test_refinement_reports_how_well_its_start_and_its_result_overlap_the_mask():
-    """The compact camera of :func:`_occluded_case` behind its box, a wall behind both
-    (so the pixels around the object are known to show something else): the refined
-    pose's silhouette agrees better with the observed mask than the start's, the truth's
-    agrees best; without images there is no overlap."""
+    """The compact camera of :func:`_occluded_case` behind its box, with the wall: the
+    refined pose's silhouette agrees better with the observed mask than the start's, the
+    truth's agrees best; without images there is no overlap."""
     from catpose.geometry import backproject
     from catpose.refine import pixel_observation
 
-    mesh, truth, start, _, _, up = _occluded_case()
-    box = trimesh.creation.box(extents=(0.05, 0.3, 0.02))
-    box.apply_translation((float(truth.translation[0]) - 0.055, 0.0, 0.5))
-    wall = trimesh.creation.box(extents=(3.0, 3.0, 0.01))
-    wall.apply_translation((0.0, 0.0, 0.9))
-    depth, owner = _ray_cast_scene(
-        [(truth.apply(mesh.vertices.double()), mesh.faces)]
-        + [(torch.tensor(b.vertices), torch.tensor(b.faces)) for b in (box, wall)]
-    )
-    mask = owner == 0
+    mesh, truth, start, depth, mask, up = _occluded_case(wall=True)
     observed = backproject(depth, INTRINSICS, mask)
     pixels = pixel_observation(depth, mask)
 
