@@ -37,6 +37,10 @@ register:
     # RANSAC-style selection of the test groups and a refit on the winner's inliers
     # (0 is the paper's selection): measured on 71 held-out crops, 10deg5cm 2.8 -> 24.9 %
     test_consensus: 0.2
+    # the refit's scale: Horn's ratio of spreads; Umeyama's least-squares scale is shrunk
+    # by the inliers' noise (the demo model's boxes at a median 0.77 of the true volume on
+    # 139 development crops, 1.04 with this; Ours IoU75 17.8 -> 26.1 there, no retraining)
+    test_refit_scale: symmetric
   optim: {lr: 1.0e-3, epochs: 10, halve_every: 4, checkpoint_every: 20}
   render: {renderer: mitsuba, spp: 1, window: 64}
   mesh_points: 512

@@ -168,3 +168,65 @@ def test_rotation_about_a_zero_axis_is_refused():
         umeyama(x, x, axis=torch.zeros(3, dtype=torch.float64))
     with pytest.raises(InputError, match="axis"):
         umeyama(x, x, axis=torch.ones(2, dtype=torch.float64))
+
+
+def _spread_ratio(x, y, w):
+    """Horn's symmetric scale, written out in numpy: sqrt(sum w|yc|^2 / sum w|xc|^2)."""
+    w = w / w.sum()
+    xc, yc = x - w @ x, y - w @ y
+    return np.sqrt((w * (yc**2).sum(1)).sum() / (w * (xc**2).sum(1)).sum())
+
+
+@pytest.mark.parametrize("axis", [None, np.array([0.0, 1.0, 0.0])])
+def test_symmetric_scale_is_the_ratio_of_spreads_with_the_same_rotation(axis):
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=(120, 3))
+    r = Rotation.from_rotvec([0.0, 0.8, 0.0]).as_matrix() if axis is not None else None
+    r = Rotation.random(random_state=3).as_matrix() if r is None else r
+    y = 0.6 * x @ r.T + np.array([0.2, 0.0, 1.1]) + rng.normal(scale=0.05, size=x.shape)
+    w = rng.uniform(0.1, 1.0, 120)
+    ax = None if axis is None else torch.tensor(axis)
+    args = (torch.tensor(x), torch.tensor(y), torch.tensor(w))
+    plain = umeyama(*args, axis=ax)
+    symmetric = umeyama(*args, axis=ax, symmetric_scale=True)
+    np.testing.assert_allclose(float(symmetric.scale), _spread_ratio(x, y, w), rtol=1e-12)
+    np.testing.assert_allclose(symmetric.rotation.numpy(), plain.rotation.numpy(), atol=1e-12)
+    wn = w / w.sum()
+    expected_t = wn @ y - float(symmetric.scale) * symmetric.rotation.numpy() @ (wn @ x)
+    np.testing.assert_allclose(symmetric.translation.numpy(), expected_t, atol=1e-12)
+    # Cauchy-Schwarz: the least-squares scale is never above the ratio of spreads
+    assert float(plain.scale) < float(symmetric.scale)
+
+
+def test_symmetric_scale_is_not_shrunk_by_pairs_matched_to_the_wrong_point():
+    """Half the pairs swapped among themselves (each matched to another point of the
+    same cloud): the clouds' spreads are unchanged, so the symmetric scale is still the
+    true one, while the least-squares slope falls towards half of it."""
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(400, 3))
+    r = Rotation.random(random_state=7).as_matrix()
+    y = 1.4 * x @ r.T + np.array([0.0, 0.3, 2.0])
+    swapped = rng.permutation(200)
+    y[:200] = y[swapped]
+    exact = umeyama(torch.tensor(x[200:]), torch.tensor(y[200:]))  # the clean half
+    np.testing.assert_allclose(float(exact.scale), 1.4, rtol=1e-12)
+    plain = umeyama(torch.tensor(x), torch.tensor(y))
+    symmetric = umeyama(torch.tensor(x), torch.tensor(y), symmetric_scale=True)
+    assert float(plain.scale) < 0.8 * 1.4
+    np.testing.assert_allclose(float(symmetric.scale), 1.4, rtol=1e-12)
+    np.testing.assert_allclose(float(symmetric.scale), _spread_ratio(x, y, np.ones(400)), rtol=1e-12)
+
+
+def test_gradcheck_of_the_symmetric_scale():
+    gen = torch.Generator().manual_seed(1)
+    src = torch.randn(8, 3, dtype=torch.float64, generator=gen, requires_grad=True)
+    rotation = torch.tensor(Rotation.random(random_state=5).as_matrix())
+    noise = 0.05 * torch.randn(8, 3, dtype=torch.float64, generator=gen)
+    dst = (src.detach() @ rotation.T * 0.8 + noise).requires_grad_()
+    w = torch.rand(8, dtype=torch.float64, generator=gen).add(0.2).requires_grad_()
+
+    def fit(s, d, ww):
+        sim = umeyama(s, d, ww, symmetric_scale=True)
+        return sim.scale, sim.rotation, sim.translation
+
+    assert torch.autograd.gradcheck(fit, (src, dst, w))

@@ -140,6 +140,61 @@ def test_consensus_selection_with_noisy_inliers_refits_on_all_inliers():
     assert err_consensus < err_paper
 
 
+def test_symmetric_refit_takes_the_ratio_of_the_inliers_spreads():
+    """The same inliers as the least-squares refit (the chosen group's), the same
+    rotation, and the scale of their spreads, written out here."""
+    g = torch.Generator().manual_seed(9)
+    k = 60
+    src = torch.rand(1, k, 3, generator=g, dtype=torch.float64)
+    s, rotation, t = _true_similarity(3)
+    dst = s * src @ rotation.T + t + 0.003 * torch.randn(1, k, 3, generator=g, dtype=torch.float64)
+    outliers = torch.arange(0, k, 4)
+    dst[:, outliers] += 0.3
+    weights = torch.rand(1, k, generator=g, dtype=torch.float64) + 0.5
+    kwargs = dict(generator=torch.Generator().manual_seed(2), consensus=0.15)
+    plain = fit_groups(src, dst, weights, 40, 4, **kwargs)
+    kwargs["generator"] = torch.Generator().manual_seed(2)
+    symmetric = fit_groups(src, dst, weights, 40, 4, symmetric_refit=True, **kwargs)
+    assert torch.equal(plain.best_group, symmetric.best_group)
+    assert torch.allclose(plain.similarity.rotation, symmetric.similarity.rotation, atol=1e-12)
+    inlier = torch.ones(k, dtype=torch.bool)
+    inlier[outliers] = False
+    w = weights[0, inlier] / weights[0, inlier].sum()
+    x, y = src[0, inlier], dst[0, inlier]
+    xc, yc = x - w @ x, y - w @ y
+    spread = ((w * (yc**2).sum(1)).sum() / (w * (xc**2).sum(1)).sum()).sqrt()
+    assert torch.allclose(symmetric.similarity.scale[0], spread, rtol=1e-10)
+    assert float(plain.similarity.scale[0]) < float(spread)  # Cauchy-Schwarz
+
+
+def test_network_refits_with_the_configured_scale():
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    nets = {
+        scale: RegistrationNet(replace(SMALL, test_consensus=0.2, test_refit_scale=scale)).eval()
+        for scale in ("least_squares", "symmetric")
+    }
+    nets["symmetric"].load_state_dict(nets["least_squares"].state_dict())
+    g = torch.Generator().manual_seed(3)
+    mesh = torch.rand(2, 256, 3, generator=g) - 0.5
+    observed = 0.2 * torch.rand(2, 200, 3, generator=g) + torch.tensor([0.0, 0.0, 0.7])
+    with torch.no_grad():
+        fits = {k: net(mesh, observed).similarity for k, net in nets.items()}
+    plain, symmetric = fits["least_squares"], fits["symmetric"]
+    assert torch.allclose(plain.rotation, symmetric.rotation, atol=1e-5)
+    assert bool((symmetric.scale > plain.scale * (1 + 1e-4)).all())
+
+
+def test_unknown_refit_scale_is_a_config_error():
+    from dataclasses import replace
+
+    from catpose.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="test_refit_scale"):
+        RegistrationNet(replace(SMALL, test_refit_scale="median"))
+
+
 def test_rotations_are_proper_even_for_mirrored_correspondences():
     g = torch.Generator().manual_seed(4)
     src = torch.rand(2, 30, 3, generator=g, dtype=torch.float64)

@@ -1,4 +1,12 @@
-"""Weighted least-squares similarity (Umeyama 1991), batched and differentiable."""
+"""Weighted least-squares similarity (Umeyama 1991), batched and differentiable.
+
+The least-squares scale ``sum w <R xc, yc> / sum w |xc|^2`` is a regression slope: noise
+in the correspondences (a pair matched to a nearby wrong point) adds to the denominator
+and, on average, not to the numerator, so it shrinks the scale. ``symmetric_scale``
+takes Horn's (1987) symmetric estimate instead, the ratio of the two clouds' weighted
+spreads ``sqrt(sum w |yc|^2 / sum w |xc|^2)``: exact on noise-free pairs like the
+least-squares one, and unchanged by pairs matched within the same visible surface.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +29,7 @@ def umeyama(
     estimate_scale: bool = True,
     check_degenerate: bool = True,
     axis: torch.Tensor | None = None,
+    symmetric_scale: bool = False,
 ) -> Similarity:
     """The similarity minimising ``sum_i w_i |dst_i - (s R src_i + t)|^2``.
 
@@ -43,6 +52,9 @@ def umeyama(
             (e.g. the support plane's normal, for objects standing on it). The angle is
             the 2-D Procrustes solution of the centred points projected onto the plane
             normal to ``axis``, ``s = sum w (R xc).yc / sum w |xc|^2``.
+        symmetric_scale: ``s = sqrt(sum w |yc|^2 / sum w |xc|^2)`` (Horn's symmetric
+            scale, see the module docstring) instead of the least-squares one; ``R`` is
+            the same, ``t = mean(dst) - s R mean(src)``.
 
     Returns:
         A :class:`Similarity` with batch shape ``(...)`` in the dtype of ``src``.
@@ -87,7 +99,9 @@ def umeyama(
     xc = x - mean_x[..., None, :]
     yc = y - mean_y[..., None, :]
     if axis is not None:
-        return _about_axis(xc, yc, w, mean_x, mean_y, axis, estimate_scale, out_dtype)
+        return _about_axis(
+            xc, yc, w, mean_x, mean_y, axis, estimate_scale, out_dtype, symmetric_scale
+        )
     cov = (w[..., None] * yc).transpose(-1, -2) @ xc  # (..., 3, 3) = sum w y x^T
     u, sing, vh = torch.linalg.svd(cov)
     sign = torch.sign(torch.linalg.det(u) * torch.linalg.det(vh))
@@ -95,7 +109,9 @@ def umeyama(
     fix = torch.ones_like(sing)
     fix = torch.cat((fix[..., :2], sign[..., None]), dim=-1)
     rotation = u @ (fix[..., :, None] * vh)
-    if estimate_scale:
+    if estimate_scale and symmetric_scale:
+        scale = _spread_ratio(xc, yc, w)
+    elif estimate_scale:
         var_x = (w * (xc * xc).sum(-1)).sum(-1)
         scale = (sing * fix).sum(-1) / var_x
     else:
@@ -113,6 +129,7 @@ def _about_axis(
     axis: torch.Tensor,
     estimate_scale: bool,
     out_dtype: torch.dtype,
+    symmetric_scale: bool = False,
 ) -> Similarity:
     """:func:`umeyama` with ``R`` a rotation about ``axis`` (normalised weights ``w``)."""
     if not isinstance(axis, torch.Tensor) or axis.shape[-1:] != (3,):
@@ -131,13 +148,21 @@ def _about_axis(
     cosine = (w * (xp * yp).sum(-1)).sum(-1)
     sine = (w * (torch.linalg.cross(a[..., None, :].expand_as(xp), xp) * yp).sum(-1)).sum(-1)
     rotation = axis_angle_to_matrix(a * torch.atan2(sine, cosine)[..., None])
-    if estimate_scale:
+    if estimate_scale and symmetric_scale:
+        scale = _spread_ratio(xc, yc, w)
+    elif estimate_scale:
         rotated = xc @ rotation.transpose(-1, -2)
         scale = (w * (rotated * yc).sum(-1)).sum(-1) / (w * (xc * xc).sum(-1)).sum(-1)
     else:
         scale = torch.ones(rotation.shape[:-2], dtype=torch.float64, device=xc.device)
     translation = mean_y - scale[..., None] * (rotation @ mean_x[..., None])[..., 0]
     return Similarity(scale.to(out_dtype), rotation.to(out_dtype), translation.to(out_dtype))
+
+
+def _spread_ratio(xc: torch.Tensor, yc: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``(...)`` Horn's symmetric scale ``sqrt(sum w |yc|^2 / sum w |xc|^2)`` of centred
+    ``(..., N, 3)`` points with normalised weights ``(..., N)``."""
+    return ((w * (yc * yc).sum(-1)).sum(-1) / (w * (xc * xc).sum(-1)).sum(-1)).sqrt()
 
 
 def _check_support(x: torch.Tensor, w: torch.Tensor, total: torch.Tensor) -> None:

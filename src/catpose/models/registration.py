@@ -27,7 +27,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from catpose.errors import InputError
+from catpose.errors import ConfigError, InputError
 from catpose.geometry import Similarity, gather_points, umeyama
 from catpose.models.linformer import LinformerBlock
 from catpose.models.pointnet2 import PointNet2, PointNet2Config
@@ -44,7 +44,11 @@ __all__ = [
     "fit_groups",
     "register_from_features",
     "normalise_cloud",
+    "REFIT_SCALES",
 ]
+
+REFIT_SCALES = ("symmetric", "least_squares")
+"""Choices of :attr:`RegistrationConfig.test_refit_scale`."""
 
 
 class Matches(NamedTuple):
@@ -278,6 +282,7 @@ def fit_groups(
     generator: torch.Generator | Sequence[torch.Generator] | None = None,
     estimate_scale: bool = True,
     consensus: float = 0.0,
+    symmetric_refit: bool = False,
 ) -> GroupFit:
     """Randomised weighted Procrustes over groups of correspondences.
 
@@ -291,6 +296,12 @@ def fit_groups(
     similarity is the weighted Procrustes on its inliers. With ``consensus = 0`` the
     group with the smallest weighted residual on its own pairs wins (the paper).
 
+    The refit's least-squares scale is shrunk by the inliers' residual noise (up to
+    ``consensus`` of the object's size): measured on 139 development crops of the demo
+    model, the boxes of the network alone came out at a median 0.77 of the true volume.
+    ``symmetric_refit`` refits with Horn's symmetric scale (:func:`catpose.geometry.umeyama`
+    with ``symmetric_scale``), which noise does not shrink.
+
     Args:
         mesh_points: ``(B, K, 3)`` source side.
         observed_points: ``(B, K, 3)`` target side.
@@ -301,6 +312,8 @@ def fit_groups(
         estimate_scale: Fit a scale (else rigid).
         consensus: Inlier threshold (object units) of consensus selection; 0: the
             paper's selection.
+        symmetric_refit: The consensus refit uses the symmetric scale (the groups'
+            own fits stay least-squares).
 
     Returns:
         :class:`GroupFit`.
@@ -355,8 +368,9 @@ def fit_groups(
     valid = torch.isfinite(losses.gather(1, best[:, None])[:, 0])
     if consensus > 0:
         chosen = _refit_on_inliers(
-            chosen, valid, mesh_points, observed_points, weights, consensus, estimate_scale
-        )
+            chosen, valid, mesh_points, observed_points, weights, consensus, estimate_scale,
+            symmetric_refit,
+        )  # fmt: skip
     return GroupFit(chosen, losses, best, members, valid)
 
 
@@ -378,6 +392,7 @@ def _refit_on_inliers(
     weights: torch.Tensor,
     threshold: float,
     estimate_scale: bool,
+    symmetric_scale: bool = False,
 ) -> Similarity:
     """Weighted Procrustes of the chosen hypotheses' inliers (kept where too few, or
     degenerate, or ``valid`` is False)."""
@@ -397,7 +412,10 @@ def _refit_on_inliers(
     )
     src_safe = torch.where(enough[:, None, None], mesh_points, _stand_in(k, mesh_points))
     dst_safe = torch.where(enough[:, None, None], observed_points, _stand_in(k, observed_points))
-    refit = umeyama(src_safe, dst_safe, w_safe, estimate_scale, check_degenerate=False)
+    refit = umeyama(
+        src_safe, dst_safe, w_safe, estimate_scale, check_degenerate=False,
+        symmetric_scale=symmetric_scale,
+    )  # fmt: skip
     pick = enough[:, None]
     return Similarity(
         torch.where(enough, refit.scale, chosen.scale),
@@ -434,6 +452,7 @@ def register_from_features(
     one_to_one: bool = False,
     temperature: float = 0.0,
     consensus: float = 0.0,
+    symmetric_refit: bool = False,
 ) -> RegistrationResult:
     """Match by features, fit groups, pick the best (the learned-feature-free half of
     :class:`RegistrationNet`, usable with any features, oracle ones included).
@@ -450,6 +469,7 @@ def register_from_features(
         temperature: > 0: soft matched positions (:func:`soft_matched_points`);
             0: hard nearest neighbours (the paper).
         consensus: > 0: RANSAC-style group selection (see :func:`fit_groups`).
+        symmetric_refit: The consensus refit's scale is the symmetric one.
     """
     m, n = mesh_points.shape[1], observed_points.shape[1]
     limit = min(2 * m, 2 * n + 1) if bidirectional else m
@@ -463,7 +483,10 @@ def register_from_features(
     else:
         src = gather_points(mesh_points, matches.mesh_indices)
         dst = gather_points(observed_points, matches.observed_indices)
-    fit = fit_groups(src, dst, matches.weights, groups, group_size, generator, consensus=consensus)
+    fit = fit_groups(
+        src, dst, matches.weights, groups, group_size, generator, consensus=consensus,
+        symmetric_refit=symmetric_refit,
+    )  # fmt: skip
     return RegistrationResult(
         fit.similarity,
         src,
@@ -508,6 +531,10 @@ class RegistrationConfig:
         test_consensus: Eval mode: > 0 selects the group by RANSAC-style consensus on
             all pairs with this inlier threshold (object units) and refits on the
             inliers (:func:`fit_groups`); 0 is the paper's selection.
+        test_refit_scale: The scale of that refit: ``"symmetric"`` (Horn's ratio of
+            spreads, which the inliers' noise does not shrink) or ``"least_squares"``
+            (Umeyama's, which it does: the network's boxes came out at a median 0.77
+            of the true volume).
         seed: Seed of the group sampling when no generator is passed.
     """
 
@@ -526,6 +553,7 @@ class RegistrationConfig:
     test_groups: int = 100
     test_group_size: int = 4
     test_consensus: float = 0.0
+    test_refit_scale: str = "symmetric"
     seed: int = 0
 
 
@@ -539,6 +567,11 @@ class RegistrationNet(nn.Module):
     def __init__(self, config: RegistrationConfig | None = None):
         super().__init__()
         self.config = config = config or RegistrationConfig()
+        if config.test_refit_scale not in REFIT_SCALES:
+            raise ConfigError(
+                f"register.model.test_refit_scale must be one of {', '.join(REFIT_SCALES)}, "
+                f"got {config.test_refit_scale!r}"
+            )
         self.backbone = PointNet2(config.backbone)
         d = config.feature_dim
         self.lift = nn.Linear(self.backbone.out_channels, d)
@@ -628,4 +661,5 @@ class RegistrationNet(nn.Module):
             c.one_to_one,
             c.temperature,
             0.0 if self.training else c.test_consensus,
+            c.test_refit_scale == "symmetric",
         )
