@@ -214,7 +214,9 @@ def test_symmetric_scale_is_not_shrunk_by_pairs_matched_to_the_wrong_point():
     symmetric = umeyama(torch.tensor(x), torch.tensor(y), symmetric_scale=True)
     assert float(plain.scale) < 0.8 * 1.4
     np.testing.assert_allclose(float(symmetric.scale), 1.4, rtol=1e-12)
-    np.testing.assert_allclose(float(symmetric.scale), _spread_ratio(x, y, np.ones(400)), rtol=1e-12)
+    np.testing.assert_allclose(
+        float(symmetric.scale), _spread_ratio(x, y, np.ones(400)), rtol=1e-12
+    )
 
 
 def test_gradcheck_of_the_symmetric_scale():

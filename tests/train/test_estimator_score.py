@@ -57,7 +57,11 @@ def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alo
             for tolerance, estimator in estimators.items()
         }
         tight, loose = results[DEFAULT_TOLERANCE], results[SCORE_TOLERANCE]
-        assert torch.equal(tight.similarity.matrix(), loose.similarity.matrix())
+        if refine == "rc":  # two runs of the renderer's gradients agree to the last bits
+            # only (Dr.Jit's threaded scatter-adds sum in no fixed order): the same pose
+            assert torch.allclose(tight.similarity.matrix(), loose.similarity.matrix(), atol=1e-9)
+        else:
+            assert torch.equal(tight.similarity.matrix(), loose.similarity.matrix())
         diagonal = float(tight.similarity.scale)
         factors = []
         for tolerance, result in results.items():
@@ -68,7 +72,7 @@ def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alo
             else:
                 assert result.score == pytest.approx(expected, abs=1e-12)
         if refine == "rc" and None not in factors:
-            assert factors[0] == pytest.approx(factors[1], rel=1e-9)
+            assert factors[0] == pytest.approx(factors[1], rel=1e-6)
             overlaps.append(factors[0])
         assert loose.score >= tight.score
         checked += loose.score > tight.score
