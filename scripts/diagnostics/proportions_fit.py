@@ -9,14 +9,17 @@ towards 1), then renormalised to the NOCS frame. Correspondences with the visibl
 matter: fitted to the observed points alone (one-sided), cans and bottles grew to twice
 their width (one-sided Chamfer does not penalise surface nobody sees).
 
-Measured 2026-12-17 (demo model of 5fd2273's draw, 6 iterations; CD x1e-3, ratio to
-the template): demo test scenes (78) template 3.79, DeformNet 3.71 (0.98), proportions
-with Ours+rc's pose 3.12 (0.82: bottle 2.21, bowl 0.81, camera 0.79, can 0.72, laptop
-0.29, mug 0.70), with the true pose 3.60 (0.95); on the demo-spec development scenes
-(139, `--seed 3000000`) as part of Ours+rc: 2.81 -> 2.81 (1.00: can 1.22, laptop 0.84,
-mug 0.73), IoU50 87.0 -> 90.0, IoU75 57.7 -> 59.0, but 5°2cm 70.9 -> 60.8 (the box
-centre moves with the fit). Not adopted: not better on both sets, and bottles (thin
-necks that lose depth pixels) get much worse.
+Measured 2026-12-17 with this script (6 iterations; CD x1e-3, ratio to the template) on
+the demo's 78 test instances: 3048413's demo model: template 3.79, DeformNet 3.71 (0.98),
+proportions with Ours+rc's pose 3.26 (0.86: bottle 2.20, bowl 0.77, camera 0.87, can 0.68,
+laptop 0.30, mug 0.94), with the true pose 3.60 (0.95: camera 1.19, bottle 2.33); the
+earlier draw (5fd2273's model) with its rc pose 3.12 (0.82). On the demo-spec development
+scenes (139, `--seed 3000000`), applied after Ours+rc inside the evaluation (earlier
+draw): 2.81 -> 2.81 (1.00: can 1.22, laptop 0.84, mug 0.73), IoU50 87.0 -> 90.0, IoU75
+57.7 -> 59.0, but 5°2cm 70.9 -> 60.8 (the box centre moves with the fit). Not adopted:
+not better on both sets, and bottles get much worse (not diagnosed; thin necks that lose
+depth pixels are one guess). The laptop's lid angle and the can's proportions are what
+it reads well.
 
 Usage: python scripts/diagnostics/proportions_fit.py --run RUN --data RUN/data/test
           [--n 78] [--iterations 6]
