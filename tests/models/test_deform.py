@@ -86,3 +86,27 @@ def test_a_shared_template_is_encoded_once_with_the_same_offsets_and_gradients()
     mixed = net(other, observed)
     assert torch.allclose(mixed[1:2], net(other[1:2], observed[1:2]), atol=1e-12)
     assert torch.allclose(mixed[0:1], rows[0:1], atol=1e-12)
+
+
+def test_remembered_template_features_give_the_offsets_of_a_fresh_encoding():
+    """Without autograd the template's features are kept: the offsets equal, bit for bit,
+    those computed with autograd on (which always encodes afresh), over categories and
+    repeated calls, and an optimiser step on the encoder is seen at once."""
+    torch.manual_seed(3)
+    net = DeformNet(SMALL).eval()
+    g = torch.Generator().manual_seed(1)
+    for category in ("mug", "bowl", "mug", "laptop", "bowl"):
+        vertices = template(category).vertices.float()[None]  # a new tensor every call
+        observed = torch.rand(1, 256, 3, generator=g) * 0.1 + 0.5
+        with torch.no_grad():
+            kept = net(vertices, observed)
+        fresh = net(vertices, observed).detach()  # autograd on: no cache
+        assert torch.equal(kept, fresh)
+    assert len(net._template_features) == 3
+    vertices = template("mug").vertices.float()[None]
+    with torch.no_grad():
+        before = net(vertices, observed)
+        next(net.template_encoder.parameters()).add_(0.05)  # an in-place update
+        after = net(vertices, observed)
+    assert not torch.equal(before, after)
+    assert torch.equal(after, net(vertices, observed).detach())

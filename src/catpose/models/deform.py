@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from catpose.cache import BoundedCache, content_key
 from catpose.errors import InputError
 from catpose.geometry.pointcloud import gather_points, knn
 from catpose.models.gcn3d import GCN3DEncoder, GCN3DFeatures
@@ -95,6 +96,25 @@ class DeformNet(nn.Module):
         nn.init.normal_(last.weight, std=1e-3)  # start near the template, not at zero:
         nn.init.zeros_(last.bias)  # a zero layer would stop gradient to the rest
         self.head = nn.Sequential(*layers, last)
+        # Inference encodes the same category templates again and again: their features
+        # are kept, keyed by the template's contents and the versions of the encoder's
+        # weights and buffers (an optimiser step, a load_state_dict, a running-statistics
+        # update bump them), used only without autograd.
+        self._template_features: BoundedCache[GCN3DFeatures] = BoundedCache(8)
+
+    def encode_template(self, template_vertices: torch.Tensor) -> GCN3DFeatures:
+        """The template's 3DGCN features; without autograd, remembered per template (the
+        same tensors as encoding it again: the encoder is deterministic)."""
+        if torch.is_grad_enabled() or template_vertices.device.type != "cpu":
+            return self.template_encoder(template_vertices)
+        state = (*self.template_encoder.parameters(), *self.template_encoder.buffers())
+        versions = tuple(t._version for t in state)
+        key = (content_key(template_vertices), versions, self.training)
+        found = self._template_features.get(key)
+        if found is None:
+            found = self.template_encoder(template_vertices)
+            self._template_features.put(key, found)
+        return found
 
     def encode_observed(self, observed_points: torch.Tensor) -> GCN3DFeatures:
         """The observed cloud's 3DGCN features (shift- and scale-invariant)."""
@@ -134,7 +154,7 @@ class DeformNet(nn.Module):
         # A batch of one category repeats one template: encode it once and share it (the
         # same features, and under autograd the same gradient, as encoding every row).
         shared = b > 1 and bool((template_vertices == template_vertices[:1]).all())
-        template = self.template_encoder(template_vertices[:1] if shared else template_vertices)
+        template = self.encode_template(template_vertices[:1] if shared else template_vertices)
         observed = self.encode_observed(observed_points)
         fine = template.points[0]
         local = []
