@@ -79,7 +79,8 @@ def test_reflection_is_never_returned():
     np.testing.assert_allclose(est.scale.numpy(), c, atol=1e-10)
 
 
-def test_gradcheck_in_src_dst_and_weights():
+@pytest.mark.parametrize("symmetric_scale", [False, True])
+def test_gradcheck_in_src_dst_and_weights(symmetric_scale):
     gen = torch.Generator().manual_seed(0)
     src = torch.randn(8, 3, dtype=torch.float64, generator=gen, requires_grad=True)
     rotation = torch.tensor(Rotation.random(random_state=4).as_matrix())
@@ -88,7 +89,7 @@ def test_gradcheck_in_src_dst_and_weights():
     w = torch.rand(8, dtype=torch.float64, generator=gen).add(0.2).requires_grad_()
 
     def fit(s, d, ww):
-        sim = umeyama(s, d, ww)
+        sim = umeyama(s, d, ww, symmetric_scale=symmetric_scale)
         return sim.scale, sim.rotation, sim.translation
 
     assert torch.autograd.gradcheck(fit, (src, dst, w))
@@ -217,18 +218,3 @@ def test_symmetric_scale_is_not_shrunk_by_pairs_matched_to_the_wrong_point():
     np.testing.assert_allclose(
         float(symmetric.scale), _spread_ratio(x, y, np.ones(400)), rtol=1e-12
     )
-
-
-def test_gradcheck_of_the_symmetric_scale():
-    gen = torch.Generator().manual_seed(1)
-    src = torch.randn(8, 3, dtype=torch.float64, generator=gen, requires_grad=True)
-    rotation = torch.tensor(Rotation.random(random_state=5).as_matrix())
-    noise = 0.05 * torch.randn(8, 3, dtype=torch.float64, generator=gen)
-    dst = (src.detach() @ rotation.T * 0.8 + noise).requires_grad_()
-    w = torch.rand(8, dtype=torch.float64, generator=gen).add(0.2).requires_grad_()
-
-    def fit(s, d, ww):
-        sim = umeyama(s, d, ww, symmetric_scale=True)
-        return sim.scale, sim.rotation, sim.translation
-
-    assert torch.autograd.gradcheck(fit, (src, dst, w))
