@@ -27,6 +27,11 @@ def content_key(tensor: torch.Tensor) -> tuple:
     return (tuple(data.shape), str(data.dtype), digest)
 
 
+def _unit_weight(_value: object) -> int:
+    """Every entry weighs 1 (a module-level function: a cache must stay picklable)."""
+    return 1
+
+
 class BoundedCache(Generic[V]):
     """A mapping that forgets its least recently used entries beyond ``capacity`` (the
     newest entry is kept even when it alone weighs more).
@@ -38,7 +43,7 @@ class BoundedCache(Generic[V]):
 
     def __init__(self, capacity: int, weight: Callable[[V], int] | None = None):
         self.capacity = int(capacity)
-        self._weight = weight or (lambda _: 1)
+        self._weight = weight or _unit_weight
         self._entries: OrderedDict[Hashable, tuple[V, int]] = OrderedDict()
         self.total = 0
 

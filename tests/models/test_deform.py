@@ -110,3 +110,15 @@ def test_remembered_template_features_give_the_offsets_of_a_fresh_encoding():
         after = net(vertices, observed)
     assert not torch.equal(before, after)
     assert torch.equal(after, net(vertices, observed).detach())
+
+
+def test_a_network_with_remembered_templates_pickles_and_gives_the_same_offsets():
+    import pickle
+
+    torch.manual_seed(4)
+    net = DeformNet(SMALL).eval()
+    vertices, observed = _inputs(1)
+    with torch.no_grad():
+        before = net(vertices, observed)  # fills the template cache
+        copy = pickle.loads(pickle.dumps(net))
+        assert torch.equal(copy(vertices, observed), before)

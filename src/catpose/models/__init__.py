@@ -13,6 +13,7 @@ from catpose.models.gcn3d import GCN3DEncoder, GCN3DFeatures, GraphConv, GraphMa
 from catpose.models.linformer import LinformerAttention, LinformerBlock
 from catpose.models.pointnet2 import FeaturePropagation, PointNet2, PointNet2Config, SetAbstraction
 from catpose.models.registration import (
+    REFIT_SCALES,
     GroupFit,
     Matches,
     RegistrationConfig,
@@ -44,6 +45,7 @@ __all__ = [
     "PointNet2",
     "PointNet2Config",
     "SetAbstraction",
+    "REFIT_SCALES",
     "GroupFit",
     "Matches",
     "RegistrationConfig",
