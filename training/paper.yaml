@@ -1,8 +1,8 @@
 # The paper's settings (He et al.): Adam, 50 epochs per stage, lr 1e-4 (deformation) and
 # 2e-5 (registration) halved every 10 epochs, L_df = 3 L_cd + 0.1 L_lap + 0.01 L_nc,
 # L_pose = 10 L_geo + 0.1 L_wcorr, K = 400, G/K_g = 10/40 (train) and 100/4 (test).
-# Sized for a GPU. On 2 CPU cores (measured on the demo's 40 training scenes, 272 crops, 34
-# steps of 8 per epoch, nothing else running): stage 1 ~2.4 s/step, 75-82 s per epoch with
+# Sized for a GPU. On 2 CPU cores (measured on the demo's 40 training scenes, 34 steps of 8
+# crops per epoch, nothing else running): stage 1 ~2.4 s/step, 75-82 s per epoch with
 # validation; stage 2 (Mitsuba, spp 2, 96 px window) ~1.8 s/step, ~65 s per epoch: the
 # 50 + 50 epochs take about two hours.
 name: paper
