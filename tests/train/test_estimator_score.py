@@ -57,11 +57,12 @@ def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alo
             for tolerance, estimator in estimators.items()
         }
         tight, loose = results[DEFAULT_TOLERANCE], results[SCORE_TOLERANCE]
-        if refine == "rc":  # two runs of the renderer's gradients agree to the last bits
-            # only (Dr.Jit's threaded scatter-adds sum in no fixed order): the same pose
-            assert torch.allclose(tight.similarity.matrix(), loose.similarity.matrix(), atol=1e-9)
-        else:
-            assert torch.equal(tight.similarity.matrix(), loose.similarity.matrix())
+        # The same pose. Two identical runs agree to the last bits only, not bitwise: rc's
+        # gradients come from Dr.Jit's threaded scatter-adds (no fixed order), and even
+        # icp/select differed by 2-3e-17 in 2 of 8 fresh processes (float64 BLAS kernels
+        # follow buffer alignment). A pose the tolerance moved would differ by far more.
+        difference = float((tight.similarity.matrix() - loose.similarity.matrix()).abs().max())
+        assert difference <= 1e-9, difference
         diagonal = float(tight.similarity.scale)
         factors = []
         for tolerance, result in results.items():
