@@ -246,3 +246,26 @@ def test_support_gives_the_table_normal_the_objects_stand_on(dataset_dir):
         cosine = float(item["up"] @ truth.rotation[:, 1])
         assert cosine > np.cos(np.radians(1.0))
     assert "up" not in ObjectCropDataset(dataset_dir, num_points=64)[0]
+
+
+def test_each_frame_charges_its_plane_fit_once(dataset_dir, monkeypatch):
+    """``up_seconds``: the first item of a frame carries the time its plane fit took (a
+    fit made slow on purpose: at least the injected delay), the frame's other items 0."""
+    import time
+
+    import catpose.refine.support as support
+
+    fit, delay = support.support_plane, 0.05
+
+    def slow_fit(*args, **kwargs):
+        time.sleep(delay)
+        return fit(*args, **kwargs)
+
+    monkeypatch.setattr(support, "support_plane", slow_fit)
+    data = ObjectCropDataset(dataset_dir, num_points=64, support=True)
+    seen, frames = [data[i] for i in range(len(data))], set()
+    for item in seen:
+        first = item["frame"] not in frames
+        frames.add(item["frame"])
+        assert (item["up_seconds"] >= delay) if first else (item["up_seconds"] == 0.0)
+    assert len(frames) < len(seen)  # frames with several instances: the cache is exercised

@@ -229,3 +229,31 @@ def test_export_nocs_writes_the_reference_layout_per_method_and_frame(trained, t
                 assert r["pred_bboxes"][k].tolist() == box
             assert (r["pred_RTs"][:, 3] == [0, 0, 0, 1]).all()
             assert np.all((r["pred_scores"] >= 0) & (r["pred_scores"] <= 1))
+
+
+def test_learned_methods_pay_for_the_frames_plane_fit(trained, monkeypatch):
+    """s/object of a learned method with the table includes each frame's plane fit, charged
+    to the frame's first instance: with each fit reported as taking 100 s, exactly the
+    first instance of each frame takes longer than that; none of the ICP baseline's does
+    (it never uses the plane)."""
+    from catpose.data import ObjectCropDataset
+    from catpose.eval.evaluate import evaluate
+
+    data, run = trained
+    load = ObjectCropDataset.__getitem__
+
+    def with_slow_fits(self, index):
+        item = load(self, index)
+        if item.get("up_seconds", 0.0) > 0.0:  # this item fitted its frame's plane
+            item["up_seconds"] = 100.0
+        return item
+
+    monkeypatch.setattr(ObjectCropDataset, "__getitem__", with_slow_fits)
+    evaluation = evaluate(data, model=run, methods=("ours", "icp"), progress=False)
+    frames = [truth.image for truth in evaluation.truths]
+    firsts = np.asarray([frame not in frames[:i] for i, frame in enumerate(frames)])
+    assert 0 < firsts.sum() < len(frames)  # frames with several instances
+    ours = np.asarray(evaluation.methods["ours"].seconds)
+    icp = np.asarray(evaluation.methods["icp"].seconds)
+    assert ((ours >= 100.0) == firsts).all(), (ours, firsts)
+    assert (icp < 100.0).all(), icp

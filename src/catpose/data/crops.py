@@ -12,6 +12,7 @@ reach the self-supervised training path unnoticed.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,7 +112,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         support: Items carry ``up``: the ``(3,)`` float64 camera-frame normal of the
             frame's supporting plane (:func:`catpose.refine.support_plane`, fitted once
             per frame outside the instance masks; outside this instance's mask for BOP),
-            or None when none is found.
+            or None when none is found; and ``up_seconds``: the seconds this item spent
+            fitting it (0.0 when an earlier item of the frame did), so that a timing
+            charges each frame's fit once.
         pixels: Items carry ``pixels``: the full-resolution depth and instance mask
             around the instance (:func:`catpose.refine.pixel_observation`), for the
             per-pixel render-and-compare refinement.
@@ -424,7 +427,12 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         )
         mesh = template(item.category)
         coarse = self._coarse(item.model_key, rng)
-        extra = {"up": self._up(item, depth, mask)} if self.support else {}
+        extra = {}
+        if self.support:
+            start = time.perf_counter()
+            fitted = self._plane_key(item) not in self._planes
+            extra["up"] = self._up(item, depth, mask)
+            extra["up_seconds"] = time.perf_counter() - start if fitted else 0.0
         if self.pixels:
             from catpose.refine.pixels import pixel_observation
 
@@ -444,11 +452,19 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             "ground_truth": item.truth() if self.ground_truth else _Guard(),
         }
 
+    @staticmethod
+    def _plane_key(item: _Instance) -> tuple:
+        """The supporting plane's cache key: the frame (BOP: the instance)."""
+        return (
+            item.folder,
+            item.name if item.images is None else f"{item.name}#{item.instance_id}",
+        )
+
     def _up(self, item: _Instance, depth: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | None:
         """The frame's supporting-plane normal (cached per frame; BOP: per instance)."""
         from catpose.refine.support import support_plane
 
-        key = (item.folder, item.name if item.images is None else f"{item.name}#{item.instance_id}")
+        key = self._plane_key(item)
         if key not in self._planes:
             objects = mask
             if item.images is None:  # every instance of the frame is left out

@@ -179,6 +179,8 @@ def evaluate(
     ``support``: give the learned methods each frame's supporting-plane normal
     (:mod:`catpose.refine.support`: the network's pose is turned upright on it, ``ours``
     included, and the refinements turn only about it); the ICP baseline never uses it.
+    A method's seconds per object are its estimate's, plus for a learned method with
+    ``support`` the frame's plane fit, charged to the frame's first instance.
 
     Raises:
         ConfigError: an unknown method, or a learned method without ``model``.
@@ -250,6 +252,8 @@ def evaluate(
         template_cd = shape_chamfer(base, true_mesh, 2048, index)  # the same for every method
         for name in methods:
             result = evaluation.methods[name]
+            # A learned method on the table also pays for the frame's plane fit (once).
+            plane = item.get("up_seconds", 0.0) if support and name != "icp" else 0.0
             start = time.perf_counter()
             try:
                 if name == "icp":
@@ -265,9 +269,9 @@ def evaluate(
                     mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
             except CatposeError:
                 result.failures += 1
-                result.seconds.append(time.perf_counter() - start)
+                result.seconds.append(time.perf_counter() - start + plane)
                 continue
-            result.seconds.append(time.perf_counter() - start)
+            result.seconds.append(time.perf_counter() - start + plane)
             srt, extents = box_pose(pose, mesh)
             result.detections.append(Detection(frame, category, srt, extents, score, bbox))
             degrees, cm = rotation_translation_error(
