@@ -23,6 +23,7 @@ from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
     SCORE_TOLERANCE,
+    STRETCH,
     TURNS,
     UPRIGHT_TURNS,
     PixelObservation,
@@ -33,6 +34,7 @@ from catpose.refine import (
     refine_with_icp,
     render_and_compare,
     select_hypothesis,
+    stretched_shape,
     support_plane,
     turned,
     upright,
@@ -176,6 +178,9 @@ class PoseEstimator:
         score_tolerance: Inlier tolerance (fraction of the object's diagonal) of the
             reported ``score`` (default :data:`catpose.refine.SCORE_TOLERANCE`; the
             choice among hypotheses always uses :data:`catpose.refine.DEFAULT_TOLERANCE`).
+        stretch: With ``refine="rc"``, also fit the deformed mesh's stretch along its own
+            axes for the categories of :data:`catpose.refine.STRETCH` (the reported mesh
+            and size are the stretched ones); False refines the pose only.
 
     Raises:
         ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.
@@ -190,6 +195,7 @@ class PoseEstimator:
         renderer: str | None = None,
         support: bool = True,
         score_tolerance: float = SCORE_TOLERANCE,
+        stretch: bool = True,
     ):
         if refine not in REFINEMENTS:
             raise ConfigError(f"refine must be one of {', '.join(REFINEMENTS)}, got {refine!r}")
@@ -199,6 +205,7 @@ class PoseEstimator:
         self.deform_net = deform_net.eval()
         self.registration_net = registration_net.eval()
         self.config, self.refine, self.support = config, refine, bool(support)
+        self.stretch = bool(stretch)
         self.renderer_name = renderer or config.register.render.renderer
         self._crops: dict[Intrinsics, object] = {}
 
@@ -210,6 +217,7 @@ class PoseEstimator:
         renderer: str | None = None,
         support: bool = True,
         score_tolerance: float = SCORE_TOLERANCE,
+        stretch: bool = True,
     ) -> PoseEstimator:
         """Load ``RUN/register/best.ckpt`` (or a checkpoint file given directly)."""
         from catpose.train.checkpoints import load_checkpoint
@@ -235,7 +243,9 @@ class PoseEstimator:
             raise ConfigError(
                 f"{path}: checkpoint does not fit the networks of its config ({exc})"
             ) from None
-        return cls(deform, registration, config, refine, renderer, support, score_tolerance)
+        return cls(
+            deform, registration, config, refine, renderer, support, score_tolerance, stretch
+        )
 
     def _crop_renderer(self, intrinsics: Intrinsics):
         from catpose.render.crops import crop_renderer_for
@@ -374,12 +384,16 @@ class PoseEstimator:
                         seed=seed,
                         axis=axis,
                         pixels=pixels,
+                        stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
                     )
-                refined, overlap = refinement.similarity, refinement.start_overlap
-                seen = self.visible_points(refined, mesh, observed.double(), intrinsics)
+                refined, shape = refinement.similarity, mesh
+                if refinement.stretch is not None:  # the stretched mesh, renormalised
+                    refined, shape = stretched_shape(refined, mesh, refinement.stretch)
+                overlap = refinement.start_overlap
+                seen = self.visible_points(refined, shape, observed.double(), intrinsics)
                 polished = consistency(seen, observed.double(), float(refined.scale)).score
                 if polished >= score:  # keep the more render-consistent of the two
-                    similarity, visible, score = refined, seen, polished
+                    similarity, visible, score, mesh = refined, seen, polished, shape
                     overlap = refinement.overlap
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)

@@ -263,3 +263,71 @@ def test_refinement_reports_how_well_its_start_and_its_result_overlap_the_mask()
     assert at_truth.start_overlap > result.start_overlap
     lifted = render_and_compare(start, mesh, observed, _crops("mitsuba"), iterations=2)
     assert lifted.overlap is None and lifted.start_overlap is None
+
+
+def _surface_chamfer(a: TriangleMesh, b: TriangleMesh) -> float:
+    """Chamfer of two meshes' surfaces by trimesh's area sampling and scipy's KD-tree."""
+    samples = []
+    for mesh in (a, b):
+        surface = trimesh.Trimesh(mesh.vertices.numpy(), mesh.faces.numpy(), process=False)
+        samples.append(torch.tensor(trimesh.sample.sample_surface(surface, 4000, seed=3)[0]))
+    return _independent_chamfer(*samples)
+
+
+def _normalised(vertices: torch.Tensor) -> torch.Tensor:
+    """Bounding box centred at the origin, unit diagonal (NumPy-free, by hand)."""
+    low, high = vertices.amin(0), vertices.amax(0)
+    return (vertices - (low + high) / 2) / (high - low).norm()
+
+
+def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
+    """A can 1.15x wider and 0.87x as tall as the template (its height-to-width ratio
+    0.76 of the template's), observed by trimesh ray casting at a known upright pose;
+    render-and-compare (its default settings) from the true pose of the *unstretched*
+    template fits a radial stretch: the fitted ratio is within 6 % of the truth's, and the renormalised shape (:func:`stretched_shape`) is far closer to the
+    true shape than the template is (Chamfer by trimesh sampling and scipy). Posing the
+    renormalised shape by the returned pose puts it where the stretched pose put the
+    template. Without a stretch the result has none."""
+    from catpose.geometry import Affine
+    from catpose.refine import pixel_observation, stretched_shape
+
+    mesh = template("can")
+    truth, _, _ = _case(mesh)
+    true_stretch = torch.tensor([1.15, 0.87, 1.15], dtype=torch.float64)
+    stretched = TriangleMesh(_normalised(mesh.vertices.double() * true_stretch), mesh.faces)
+    depth, owner = _ray_cast_scene([(truth.apply(stretched.vertices), mesh.faces)])
+    mask = owner == 0
+    from catpose.geometry import backproject
+
+    observed = backproject(depth, INTRINSICS, mask)
+    up = truth.rotation[:, 1]
+    result = render_and_compare(truth, mesh, observed, _crops("mitsuba"), axis=up,
+                                pixels=pixel_observation(depth, mask), stretch="radial")  # fmt: skip
+    k = result.stretch
+    assert k is not None and float(k[0]) == float(k[2])
+    ratio = float(k[1] / k[0]) / (0.87 / 1.15)
+    assert abs(ratio - 1) < 0.06, (k, ratio)
+    placed, shape = stretched_shape(result.similarity, mesh, k)
+    np.testing.assert_allclose(
+        placed.apply(shape.vertices.double()).numpy(),
+        Affine.stretched(result.similarity, k).apply(mesh.vertices.double()).numpy(),
+        atol=1e-7,
+    )
+    extent = shape.vertices.amax(0) - shape.vertices.amin(0)
+    assert abs(float(extent.norm()) - 1) < 1e-6  # (the template is float32)
+    assert float((shape.vertices.amax(0) + shape.vertices.amin(0)).abs().max()) < 1e-6
+    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), stretched)
+    after = _surface_chamfer(shape, stretched)
+    assert after < 0.2 * before, (before, after)
+    rigid = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=2,
+                               axis=up, pixels=pixel_observation(depth, mask))  # fmt: skip
+    assert rigid.stretch is None
+
+
+def test_refinement_refuses_an_unknown_stretch():
+    from catpose.errors import InputError
+
+    mesh = template("can")
+    truth, observed, _ = _case(mesh)
+    with pytest.raises(InputError, match="stretch must be one of"):
+        render_and_compare(truth, mesh, observed, _crops("mitsuba"), stretch="sideways")

@@ -592,6 +592,81 @@ def test_gradients_through_a_frame_match_finite_differences(field):
         assert abs(float(ad[axis] - fd[axis])) < 0.05 * abs(float(fd[axis])), (axis, ad, fd)
 
 
+def test_render_through_a_stretched_frame_matches_ray_casting_the_stretched_mesh():
+    """An :class:`~catpose.geometry.Affine` frame (a pose with a stretch along the
+    object's axes) draws the mesh stretched and posed (trimesh ray casting of the
+    explicitly moved mesh is the oracle), still without rebuilding the BVH."""
+    from catpose.geometry import Affine
+    from catpose.render.edge_sampling import MitsubaRayCaster
+
+    box = trimesh.creation.box(extents=[1.0, 0.7, 0.8])
+    box.apply_translation([0.1, 0.0, -0.05])
+    vertices = torch.tensor(box.vertices, dtype=torch.float64)
+    faces = torch.tensor(box.faces)
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+    builds = []
+    original = MitsubaRayCaster.update
+
+    def counting(self, *args, **kwargs):
+        before = list(self._positions)
+        original(self, *args, **kwargs)
+        builds.append(any(a is not b for a, b in zip(before, self._positions, strict=True)))
+
+    MitsubaRayCaster.update = counting
+    try:
+        pose = _frame([0.4, 0.7, 0.2], [0.05, -0.03, 1.0], 0.25)
+        for stretch in ([1.0, 1.0, 1.0], [1.4, 0.8, 1.0], [0.7, 1.3, 1.2]):
+            frame = Affine.stretched(pose, torch.tensor(stretch, dtype=torch.float64))
+            out = renderer.render(vertices, faces, seed=0, frame=frame)
+            moved = box.copy()  # s R (k * p) + t in NumPy
+            moved.vertices = (
+                0.25 * (box.vertices * np.array(stretch)) @ pose.rotation.numpy().T
+                + pose.translation.numpy()
+            )
+            depth, coverage = _oracle_render(moved, CAMERA)
+            interior = (coverage == 1.0) & (out.mask.numpy() > 0.9999)
+            assert interior.sum() > 200
+            assert np.abs(out.depth.numpy()[interior] - depth[interior]).mean() < 1e-4
+            assert np.abs(out.mask.numpy() - coverage).mean() < 0.01
+    finally:
+        MitsubaRayCaster.update = original
+    assert builds == [True, False, False]
+
+
+@pytest.mark.parametrize("field", ["mask", "weighted_depth"])
+def test_gradients_through_a_stretched_frame_match_finite_differences(field):
+    """Silhouette and interior derivatives reach the stretch factors of an Affine frame:
+    AD through the frame vs central FD of a 1024-spp render of the stretched, posed
+    mesh."""
+    from catpose.geometry import Affine, Similarity
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    vertices = torch.tensor(sphere.vertices, dtype=torch.float64)
+    faces = torch.tensor(sphere.faces)
+    rotation = axis_angle_to_matrix(torch.tensor([0.2, 0.3, 0.1], dtype=torch.float64))
+    pose = Similarity(
+        torch.tensor(0.12, dtype=torch.float64),
+        rotation,
+        torch.tensor([0.02, 0.01, 0.9], dtype=torch.float64),
+    )
+    base = torch.tensor([1.2, 0.8, 1.0], dtype=torch.float64)
+
+    def loss(renderer, shift, seed):
+        frame = Affine.stretched(pose, base + 4 * shift)
+        if renderer.boundary:  # the renderer under test: through the frame
+            out = renderer.render(vertices, faces, seed=seed, frame=frame)
+        else:  # the finite-difference reference: the stretched, posed mesh
+            out = renderer.render(frame.apply(vertices), faces, seed=seed)
+        return (getattr(out, field).double() * _smooth_weights()).sum()
+
+    renderer = MitsubaDepthRenderer(CAMERA, spp=16, silhouette_spp=64)
+    ad = _ad_gradient(renderer, loss)
+    fd = _fd_gradient(loss)
+    scale = float(fd.abs().max())
+    for axis in range(3):
+        assert abs(float(ad[axis] - fd[axis])) < 0.05 * scale, (axis, ad, fd)
+
+
 def test_render_frame_must_be_one_similarity():
     renderer = MitsubaDepthRenderer(CAMERA, spp=1)
     with pytest.raises(InputError, match="frame"):

@@ -105,3 +105,45 @@ def test_a_score_tolerance_that_is_not_positive_is_refused(stage_and_crops, tole
     stage, _ = stage_and_crops
     with pytest.raises(ConfigError, match="score_tolerance must be positive"):
         PoseEstimator(stage.deform_net, stage.net, stage.config, score_tolerance=tolerance)
+
+
+def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_crops):
+    """With the stretch (the default), ``rc``'s mesh is ``select``'s deformed mesh
+    stretched along each object axis and renormalised: per axis an exact affine function
+    of the unstretched coordinates (NumPy least squares), bounding box centred with unit
+    diagonal (when the refinement was kept; else it is the deformed mesh), and the
+    reported size is the pose's scale times its extents. Without the stretch the mesh is
+    the deformed one itself."""
+    import numpy as np
+
+    from catpose.refine import STRETCH
+
+    stage, train = stage_and_crops
+    make = lambda refine, **options: PoseEstimator(  # noqa: E731
+        stage.deform_net, stage.net.eval(), stage.config, refine, **options
+    )
+    select, stretched, rigid = make("select"), make("rc"), make("rc", stretch=False)
+    changed = 0
+    items = [i for i in range(len(train)) if train[i]["category"] in STRETCH][:4]
+    assert items
+    for index in items:
+        item = train[index]
+        args = (item["points"].double(), item["intrinsics"], item["category"])
+        base = select.estimate_points(*args, seed=index).mesh.vertices.double().numpy()
+        assert np.array_equal(rigid.estimate_points(*args, seed=index).mesh.vertices.numpy(),
+                              select.estimate_points(*args, seed=index).mesh.vertices.numpy())  # fmt: skip
+        result = stretched.estimate_points(*args, seed=index)
+        new = result.mesh.vertices.double().numpy()
+        for axis in range(3):
+            design = np.stack((base[:, axis], np.ones(len(base))), 1)
+            coefficients, *_ = np.linalg.lstsq(design, new[:, axis], rcond=None)
+            assert np.abs(design @ coefficients - new[:, axis]).max() < 1e-5
+        extents = new.max(0) - new.min(0)
+        np.testing.assert_allclose(result.size, float(result.similarity.scale) * extents, rtol=1e-5)
+        if np.array_equal(new, base):  # the refinement was not kept
+            continue
+        assert abs(np.linalg.norm(extents) - 1) < 1e-5
+        assert np.abs(new.max(0) + new.min(0)).max() < 1e-5
+        proportions = extents / (base.max(0) - base.min(0))
+        changed += proportions.max() / proportions.min() > 1.01
+    assert changed > 0

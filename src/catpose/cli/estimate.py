@@ -67,8 +67,13 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "cameras and laptops and the handle's for mugs, the most render-consistent kept) or rc "
         "(the default, the best measured: select's pick refined through the model's "
         "differentiable renderer on a per-pixel depth and silhouette comparison that skips "
-        "occluded pixels; about 1.7x select's time)",
+        "occluded pixels, fitting the shape's stretch along its axes for bottles, bowls, cans "
+        "and cameras too; about 2x select's time)",
     )
+    parser.add_argument(
+        "--no-stretch", action="store_true",
+        help="with --refine rc, refine the pose only (keep the deformed template's proportions)",
+    )  # fmt: skip
     parser.add_argument(
         "--no-support", action="store_true",
         help="do not find the plane the objects stand on (by default the network's pose is "
@@ -148,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {assignment.skipped_line()}", file=sys.stderr)
     backend.init()
     estimator = PoseEstimator.from_checkpoint(
-        args.model, refine=args.refine, support=not args.no_support
+        args.model, refine=args.refine, support=not args.no_support, stretch=not args.no_stretch
     )
     frame = estimator.estimate_frame(
         torch.from_numpy(depth), torch.from_numpy(mask.astype(np.int64)), intrinsics,

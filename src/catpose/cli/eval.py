@@ -26,8 +26,8 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--methods",
         default="ours,ours+icp,icp",
-        help="comma-separated: icp, ours, ours+icp, ours+select, ours+rc, ours+rc-interior, "
-        "ours+rc-softras, ours-nodef",
+        help="comma-separated: icp, ours, ours+icp, ours+select, ours+rc, ours+rc-rigid (rc "
+        "without fitting the shape's stretch), ours+rc-interior, ours+rc-softras, ours-nodef",
     )
     parser.add_argument(
         "--iou-mode", choices=("correct", "legacy"), default="correct", help="3D IoU convention"

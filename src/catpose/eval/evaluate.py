@@ -5,10 +5,11 @@ RegistrationNet; its pose upright on the frame's supporting plane unless ``suppo
 off), ``ours+icp`` (ours refined by ICP on the rendered visible points),
 ``ours+select`` (ICP from ours and from its turns about the object's up axis, the most
 render-consistent kept: :func:`catpose.refine.select_hypothesis`),
-``ours+rc`` (test-time render-and-compare with the silhouette-correct Mitsuba renderer),
-``ours+rc-interior`` (Mitsuba, interior gradients only) and ``ours+rc-softras`` (the
-soft rasterizer): the last three show whether silhouette-correct gradients matter at
-test time. ``ours-nodef`` registers the undeformed template (the paper's "no
+``ours+rc`` (test-time render-and-compare with the silhouette-correct Mitsuba renderer,
+fitting the mesh's stretch too: :data:`catpose.refine.STRETCH`), ``ours+rc-rigid`` (the
+same without the stretch), ``ours+rc-interior`` (Mitsuba, interior gradients only) and
+``ours+rc-softras`` (the soft rasterizer): the last two show whether silhouette-correct
+gradients matter at test time. ``ours-nodef`` registers the undeformed template (the paper's "no
 deformation" ablation, same model).
 
 Protocols: ``category`` (the category template) and ``instance`` (the paper's YCB-Video
@@ -75,6 +76,7 @@ METHODS = (
     "ours+icp",
     "ours+select",
     "ours+rc",
+    "ours+rc-rigid",
     "ours+rc-interior",
     "ours+rc-softras",
     "ours-nodef",
@@ -83,14 +85,16 @@ PROTOCOLS = ("category", "instance")
 ABLATION_KINDS = {"ours": "none", "ours+icp": "icp", "ours+rc": "rc"}
 """How each sibling run of ``ablation_models`` is evaluated: method prefix -> refinement."""
 _ESTIMATORS = {
-    "ours": ("none", None),
-    "ours-nodef": ("none", None),
-    "ours+icp": ("icp", None),
-    "ours+select": ("select", None),
-    "ours+rc": ("rc", "mitsuba"),
-    "ours+rc-interior": ("rc", "mitsuba-interior"),
-    "ours+rc-softras": ("rc", "softras"),
+    "ours": {"refine": "none"},
+    "ours-nodef": {"refine": "none"},
+    "ours+icp": {"refine": "icp"},
+    "ours+select": {"refine": "select"},
+    "ours+rc": {"refine": "rc", "renderer": "mitsuba"},
+    "ours+rc-rigid": {"refine": "rc", "renderer": "mitsuba", "stretch": False},
+    "ours+rc-interior": {"refine": "rc", "renderer": "mitsuba-interior"},
+    "ours+rc-softras": {"refine": "rc", "renderer": "softras"},
 }
+"""Method -> :class:`~catpose.pipeline.PoseEstimator` options."""
 
 
 @dataclass
@@ -214,10 +218,7 @@ def evaluate(
                     ablation_models[sibling], refine=ABLATION_KINDS[kind]
                 )
                 continue
-            refine, renderer = _ESTIMATORS[name]
-            estimators[name] = PoseEstimator.from_checkpoint(
-                model, refine=refine, renderer=renderer
-            )
+            estimators[name] = PoseEstimator.from_checkpoint(model, **_ESTIMATORS[name])
         num_points = next(iter(estimators.values())).config.data.num_points
     rc = any(estimator.refine == "rc" for estimator in estimators.values())
     dataset = ObjectCropDataset(

@@ -1,5 +1,6 @@
 """Geometry core: rotations, similarities, cameras, point clouds, meshes, ICP."""
 
+from catpose.geometry.affine import Affine
 from catpose.geometry.camera import Intrinsics, backproject, pixel_grid, project
 from catpose.geometry.icp import ICPResult, icp, icp_detailed
 from catpose.geometry.mesh import (
@@ -62,7 +63,7 @@ __all__ = [
     "quaternion_to_axis_angle", "axis_angle_to_matrix", "matrix_to_axis_angle",
     "rotation_6d_to_matrix", "matrix_to_rotation_6d", "rotation_about_y", "geodesic_angle",
     "y_axis_angle", "quaternion_distance", "random_quaternions", "random_rotations",
-    "Similarity", "umeyama", "Plane", "PlaneFit", "fit_plane",
+    "Similarity", "Affine", "umeyama", "Plane", "PlaneFit", "fit_plane",
 ]  # fmt: skip
 
 from catpose.io.meshes import load_mesh, save_mesh  # noqa: E402 - after geometry.mesh

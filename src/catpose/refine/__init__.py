@@ -7,7 +7,8 @@ evaluation).
   turns about the object's up axis, the most render-consistent kept; for mugs the turn
   that points the handle at the observed one (:func:`find_handle`).
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
-  differentiable renderer.
+  differentiable renderer, and on the mesh's stretch along its axes (:data:`STRETCH`,
+  :func:`stretched_shape`).
 - :func:`support_plane`, :func:`upright`: the table's normal as the objects' up axis;
   with it, both refinements start upright and rotate only about it.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
@@ -37,11 +38,14 @@ from catpose.refine.pixels import (
     points_observation,
 )
 from catpose.refine.render_compare import (
+    STRETCH,
+    STRETCH_MODES,
     PixelLoss,
     RefineResult,
     pixel_loss,
     render_and_compare,
     silhouette_overlap,
+    stretched_shape,
 )
 from catpose.refine.support import SUPPORT_THRESHOLD, support_plane, upright
 from catpose.refine.visibility import visible_points
@@ -56,6 +60,8 @@ __all__ = [
     "PixelObservation",
     "RefineResult",
     "SCORE_TOLERANCE",
+    "STRETCH",
+    "STRETCH_MODES",
     "SUPPORT_THRESHOLD",
     "Selection",
     "TURNS",
@@ -71,6 +77,7 @@ __all__ = [
     "render_and_compare",
     "select_hypothesis",
     "silhouette_overlap",
+    "stretched_shape",
     "support_plane",
     "turned",
     "upright",

@@ -15,18 +15,25 @@ renderer. Two objectives:
 Stops after ``iterations`` or when the loss has not improved by 1 % for ``patience``
 iterations; returns the best pose. Given the up axis (the supporting plane's normal) the
 rotation correction is a turn about it only, so an upright start stays upright.
+
+With ``stretch`` the shape is fitted too: the mesh is stretched along its own axes
+(:data:`STRETCH_MODES`; the renders pose it by an affine map,
+:meth:`catpose.geometry.Affine.stretched`, so the BVH is never rebuilt), and
+:func:`stretched_shape` turns the result back into a mesh in the normalised object frame
+and a similarity. :data:`STRETCH` says which categories it is used for by
+:class:`catpose.pipeline.PoseEstimator`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import torch
 
 from catpose import backend
 from catpose.errors import InputError
-from catpose.geometry import Similarity, TriangleMesh, axis_angle_to_matrix
+from catpose.geometry import Affine, Similarity, TriangleMesh, axis_angle_to_matrix
 from catpose.losses import geometric_consistency_loss
 from catpose.refine.pixels import PixelObservation, WindowObservation, observation_in_window
 from catpose.render.base import RenderOutput
@@ -34,11 +41,14 @@ from catpose.render.base import RenderOutput
 __all__ = [
     "DEPTH_SCALE",
     "OCCLUSION_MARGIN",
+    "STRETCH",
+    "STRETCH_MODES",
     "PixelLoss",
     "RefineResult",
     "pixel_loss",
     "render_and_compare",
     "silhouette_overlap",
+    "stretched_shape",
 ]
 
 DEPTH_SCALE = 0.01
@@ -48,6 +58,29 @@ below ~1 cm and logarithmic above (a mis-segmented or noisy pixel cannot dominat
 OCCLUSION_MARGIN = 0.02
 """A pixel outside the instance mask whose observed depth is nearer than the render's by
 more than this (metres) shows an occluder: the render's coverage there is not penalised."""
+
+
+STRETCH_MODES = ("none", "radial", "free")
+"""How :func:`render_and_compare` may stretch the mesh along its own axes: not at all,
+``radial`` (one factor for x and z, one for y: a solid of revolution about +y stays one)
+or ``free`` (one factor per axis)."""
+
+STRETCH: dict[str, str] = {
+    "bottle": "radial",
+    "bowl": "radial",
+    "can": "radial",
+    "camera": "free",
+}
+"""The stretch render-and-compare fits per category (the others: none). Measured with
+the demo model on two development sets (16 demo-spec scenes, 139 instances, and 15
+tabletop-spec scenes at 640x480, 93 instances; shapes of the held-out split), Ours+rc
+without -> with these stretches: IoU75 52.0 -> 65.9 and 29.4 -> 39.2 (mAP %), IoU50
+89.2 -> 91.1 and 78.3 -> 83.0, 10 deg / 5 cm 88.0 -> 87.9 and 72.8 -> 74.7, shape
+Chamfer distance (x1e-3) 2.86 -> 2.35 and 3.45 -> 2.80; cans alone IoU75 35.6 -> 86.3 on
+the first. Laptops get none: their shapes differ by the lid's opening angle, which a
+stretch cannot follow (stretched, their CD rose). Mugs get none: the radial stretch also
+stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 cm. The
+refinement takes about 12 % longer with the stretch (more steps before it stops)."""
 
 
 class PixelLoss(NamedTuple):
@@ -149,6 +182,8 @@ class RefineResult:
     overlap: :func:`silhouette_overlap` of ``similarity``'s render (None without
         ``pixels``).
     start_overlap: The same of the starting pose's render (None without ``pixels``).
+    stretch: ``(3,)`` per-axis factors (object frame) of ``similarity``'s step, or None
+        without ``stretch`` (:func:`stretched_shape` makes the mesh and pose of both).
     """
 
     similarity: Similarity
@@ -156,6 +191,7 @@ class RefineResult:
     iterations: int
     overlap: float | None = None
     start_overlap: float | None = None
+    stretch: torch.Tensor | None = None
 
 
 def render_and_compare(
@@ -171,6 +207,8 @@ def render_and_compare(
     seed: int = 0,
     axis: torch.Tensor | None = None,
     pixels: PixelObservation | None = None,
+    stretch: str = "none",
+    stretch_lr: float = 0.02,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -188,12 +226,16 @@ def render_and_compare(
         pixels: The observation's full-resolution images
             (:func:`catpose.refine.pixels.pixel_observation`): optimise the per-pixel
             :func:`pixel_loss` instead of the lifted-point Chamfer.
+        stretch: Also fit per-axis stretch factors of the mesh (:data:`STRETCH_MODES`).
+        stretch_lr: Their step size (log-factor per step).
 
     Raises:
-        InputError: ``axis`` is not a non-zero ``(3,)`` vector.
+        InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
+    if stretch not in STRETCH_MODES:
+        raise InputError(f"stretch must be one of {STRETCH_MODES}, got {stretch!r}")
     pose = pose.to(torch.float64)
     observed = observed.double()
     renderer, camera, window = crop_renderer.prepare(observed)
@@ -210,41 +252,52 @@ def render_and_compare(
         turns = 1
     # One vector of every correction in units of its step size: Adam's steps do not
     # depend on a gradient's scale, so this is Adam with one step size per part.
+    stretches = {"none": 0, "radial": 2, "free": 3}[stretch]
     step_sizes = torch.tensor(
-        [rotation_lr] * turns + [translation_lr] * 3 + [scale_lr], dtype=torch.float64
+        [rotation_lr] * turns + [translation_lr] * 3 + [scale_lr] + [stretch_lr] * stretches,
+        dtype=torch.float64,
     )
-    unit = torch.zeros(turns + 4, dtype=torch.float64, requires_grad=True)
+    unit = torch.zeros(turns + 4 + stretches, dtype=torch.float64, requires_grad=True)
     optimizer = torch.optim.Adam([unit], lr=1.0)
 
-    def current() -> Similarity:
+    def current() -> tuple[Similarity, torch.Tensor | None]:
         correction = unit * step_sizes
         if axis is not None:  # Rodrigues' formula for the turn about local_axis
             angle = correction[0]
             turn = identity + torch.sin(angle) * cross + (1 - torch.cos(angle)) * cross_squared
         else:
             turn = axis_angle_to_matrix(correction[:3])
-        return Similarity(
-            pose.scale * torch.exp(correction[-1]),
+        moved = Similarity(
+            pose.scale * torch.exp(correction[turns + 3]),
             pose.rotation @ turn,
             pose.translation + correction[turns : turns + 3],
         )
+        logs = correction[turns + 4 :]
+        if stretches == 0:
+            return moved, None
+        if stretches == 2:  # radial: x and z share a factor
+            logs = torch.stack((logs[0], logs[1], logs[0]))
+        # Volume-preserving (the scale is the pose's): the mean's gradient is zero, so
+        # the optimiser never moves the part the scale already has.
+        return moved, torch.exp(logs - logs.mean())
 
-    best_loss, best_pose, losses, stall = float("inf"), pose, [], 0
+    best_loss, best_pose, best_stretch, losses, stall = float("inf"), pose, None, [], 0
+    if stretches:
+        best_stretch = torch.ones(3, dtype=torch.float64)
     step, overlap, start_overlap = 0, None, None
     with backend.serial_torch():
         for step in range(1, iterations + 1):
-            candidate = current()
+            candidate, factors = current()
+            frame = candidate if factors is None else Affine.stretched(candidate, factors)
             if in_window is not None:
-                out = renderer.render(
-                    vertices, faces, seed=seed + step, window=window, frame=candidate
-                )
+                out = renderer.render(vertices, faces, seed=seed + step, window=window, frame=frame)
                 loss = pixel_loss(out, in_window).loss
                 if step == 1:
                     start_overlap = overlap = silhouette_overlap(out, in_window)
             else:
                 loss = geometric_consistency_loss(
                     renderer,
-                    candidate.apply(vertices),
+                    frame.apply(vertices),
                     faces,
                     observed,
                     camera,
@@ -255,6 +308,8 @@ def render_and_compare(
             losses.append(value)
             if value < best_loss * 0.99:
                 best_loss, best_pose, stall = value, candidate.detach(), 0
+                if factors is not None:
+                    best_stretch = factors.detach()
                 if in_window is not None and step > 1:
                     overlap = silhouette_overlap(out, in_window)
             else:
@@ -264,4 +319,31 @@ def render_and_compare(
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-    return RefineResult(best_pose, losses, step, overlap, start_overlap)
+    return RefineResult(best_pose, losses, step, overlap, start_overlap, best_stretch)
+
+
+def stretched_shape(pose: Similarity, mesh, stretch: torch.Tensor):
+    """The mesh stretched by ``stretch`` along its own axes, back in the normalised
+    object frame (bounding box centred at the origin, unit diagonal), and the pose that
+    puts it where ``Affine.stretched(pose, stretch)`` put the stretched original.
+
+    Args:
+        pose: Object-to-camera similarity.
+        mesh: The mesh (a :class:`~catpose.geometry.TriangleMesh`, or any mesh-like
+            ``(vertices, faces)`` dataclass such as the point template of Ours-P).
+        stretch: ``(3,)`` positive factors.
+
+    Returns:
+        ``(pose, mesh)``: the new similarity (float64) and the new mesh (same type).
+    """
+    pose = pose.to(torch.float64)
+    vertices = mesh.vertices.double() * stretch.double()
+    low, high = vertices.amin(0), vertices.amax(0)
+    centre, diagonal = (low + high) / 2, (high - low).norm()
+    shape = replace(mesh, vertices=((vertices - centre) / diagonal).to(mesh.vertices.dtype))
+    placed = Similarity(
+        pose.scale * diagonal,
+        pose.rotation,
+        pose.translation + pose.scale * (pose.rotation @ centre),
+    )
+    return placed, shape

@@ -8,6 +8,7 @@ import torch
 
 from catpose.errors import InputError
 from catpose.geometry._checks import check_finite, check_tensor
+from catpose.geometry.affine import Affine
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import check_faces
 from catpose.geometry.similarity import Similarity
@@ -83,23 +84,27 @@ class DepthRenderer(Protocol):
         faces: torch.Tensor | None = None,
         seed: int | None = None,
         window: Window | None = None,
-        frame: Similarity | None = None,
+        frame: Similarity | Affine | None = None,
     ) -> RenderOutput:
         """Render camera-frame geometry (metres) to depth; differentiable in ``vertices``.
 
-        ``frame``: an object-to-camera similarity; ``vertices`` are then object-frame and
+        ``frame``: an object-to-camera similarity or affine map (a pose with a stretch,
+        :meth:`catpose.geometry.Affine.stretched`); ``vertices`` are then object-frame and
         rendered as ``frame.apply(vertices)`` (differentiable in ``frame`` too). A renderer
         may use it to avoid work that only the pose changes (Mitsuba's BVH rebuild)."""
         ...
 
 
 def check_frame(frame: object) -> None:
-    """Raise :class:`InputError` unless ``frame`` is a single (unbatched) Similarity."""
-    if not isinstance(frame, Similarity) or frame.batch_shape != ():
-        raise InputError("frame must be a single (unbatched) catpose.geometry.Similarity")
+    """Raise :class:`InputError` unless ``frame`` is a single (unbatched) Similarity or
+    Affine."""
+    if not isinstance(frame, Similarity | Affine) or frame.batch_shape != ():
+        raise InputError("frame must be a single (unbatched) catpose.geometry.Similarity or Affine")
+    if isinstance(frame, Affine) and not bool(torch.linalg.det(frame.linear.detach()) > 0):
+        raise InputError("an Affine frame must keep orientation (det of its linear part > 0)")
 
 
-def posed(vertices, frame: Similarity | None):
+def posed(vertices, frame: Similarity | Affine | None):
     """``vertices`` (a ``(V, 3)`` tensor or a sequence of them) moved by ``frame``
     (unchanged when it is None): how a renderer without a faster path honours
     ``render(..., frame=)``."""

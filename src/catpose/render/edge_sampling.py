@@ -34,6 +34,7 @@ import torch
 from catpose import backend
 from catpose.cache import BoundedCache, content_key
 from catpose.errors import InputError
+from catpose.geometry.affine import Affine
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
 from catpose.geometry.similarity import Similarity
@@ -346,7 +347,7 @@ class MitsubaRayCaster:
         self,
         vertices: Sequence[torch.Tensor],
         faces: Sequence[torch.Tensor],
-        frame: Similarity | None = None,
+        frame: Similarity | Affine | None = None,
     ) -> None:
         """Load dynamic vertex positions and faces; the BVH is rebuilt only when they
         differ from what it holds.
@@ -355,10 +356,11 @@ class MitsubaRayCaster:
             vertices: ``(V, 3)`` per dynamic mesh: camera-frame, or object-frame with
                 ``frame``.
             faces: ``(F, 3)`` per dynamic mesh.
-            frame: Object-to-camera similarity of the (one) dynamic mesh. Every later
-                cast (:meth:`primary`, :meth:`cast_pixels`, :meth:`cast`) then takes its
-                camera rays into the object's frame instead, so a mesh that only moves
-                is never rebuilt (a rebuild costs about 1.5 us per face). Needs a scene
+            frame: Object-to-camera similarity or affine map of the (one) dynamic mesh.
+                Every later cast (:meth:`primary`, :meth:`cast_pixels`, :meth:`cast`)
+                then takes its camera rays into the object's frame instead (an affine
+                map keeps a ray's hits at the same ``t``), so a mesh that only moves or
+                stretches is never rebuilt (a rebuild costs about 1.5 us per face). Needs a scene
                 without static geometry (it would move with the mesh).
 
         Raises:
@@ -743,7 +745,7 @@ def render_edge_sampled(
     near: float,
     far: float,
     seed: int,
-    frame: Similarity | None = None,
+    frame: Similarity | Affine | None = None,
 ) -> RenderOutput:
     """Render dynamic meshes (plus the caster's static geometry); see the module doc.
 

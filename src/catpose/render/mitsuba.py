@@ -12,6 +12,7 @@ import torch
 
 from catpose import backend
 from catpose.errors import InputError
+from catpose.geometry.affine import Affine
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh
 from catpose.geometry.similarity import Similarity
@@ -214,7 +215,7 @@ class MitsubaDepthRenderer:
         faces: torch.Tensor | Sequence[torch.Tensor],
         seed: int | None = None,
         window: Window | None = None,
-        frame: Similarity | None = None,
+        frame: Similarity | Affine | None = None,
     ) -> RenderOutput:
         """Render one or several meshes (plus the static geometry) to depth.
 
@@ -224,8 +225,9 @@ class MitsubaDepthRenderer:
             faces: ``(F, 3)`` integer faces, or a sequence matching ``vertices``.
             seed: Monte Carlo seed (default: a fresh one per call).
             window: Part of the image to render (default: the whole image).
-            frame: Object-to-camera similarity: ``vertices`` are object-frame and are
-                rendered as ``frame.apply(vertices)``, differentiable in both. With the
+            frame: Object-to-camera similarity or affine map (a stretched pose,
+                :meth:`catpose.geometry.Affine.stretched`): ``vertices`` are object-frame
+                and are rendered as ``frame.apply(vertices)``, differentiable in both. With the
                 edge estimator, one mesh and no static geometry the BVH then holds the
                 object-frame mesh and is not rebuilt while only ``frame`` changes
                 (refinement loops: a rebuild is ~1.5 us per face, 2-5 ms a template).

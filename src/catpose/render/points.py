@@ -15,6 +15,7 @@ import torch
 
 from catpose.errors import InputError
 from catpose.geometry._checks import check_finite, check_tensor
+from catpose.geometry.affine import Affine
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.similarity import Similarity
 from catpose.render.base import RenderOutput, Window, posed
@@ -69,7 +70,7 @@ class PointRenderer:
         faces: torch.Tensor | None = None,
         seed: int | None = None,
         window: Window | None = None,
-        frame: Similarity | None = None,
+        frame: Similarity | Affine | None = None,
     ) -> RenderOutput:
         """Render ``(P, 3)`` camera-frame points; ``faces`` must be None (interface parity).
 

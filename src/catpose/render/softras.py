@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import torch
 
 from catpose.errors import InputError
+from catpose.geometry.affine import Affine
 from catpose.geometry.camera import Intrinsics
 from catpose.geometry.mesh import TriangleMesh, edge_neighbours
 from catpose.geometry.similarity import Similarity
@@ -87,7 +88,7 @@ class SoftRasterizer:
         faces: torch.Tensor | Sequence[torch.Tensor],
         seed: int | None = None,
         window: Window | None = None,
-        frame: Similarity | None = None,
+        frame: Similarity | Affine | None = None,
     ) -> RenderOutput:
         """Render meshes to depth; same contract as :meth:`MitsubaDepthRenderer.render`.
 
