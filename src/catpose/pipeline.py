@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from catpose.errors import ConfigError, DegenerateInputError, InputError
-from catpose.geometry import Intrinsics, Similarity, TriangleMesh, backproject
+from catpose.geometry import Affine, Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
     HANDLE_CATEGORIES,
@@ -262,12 +262,13 @@ class PoseEstimator:
 
     def visible_points(
         self,
-        similarity: Similarity,
+        similarity: Similarity | Affine,
         mesh: TriangleMesh,
         observed: torch.Tensor,
         intrinsics: Intrinsics,
     ) -> torch.Tensor:
-        """Camera-frame points lifted from the rendered depth of the posed mesh."""
+        """Camera-frame points lifted from the rendered depth of the posed (or stretched
+        and posed: an :class:`~catpose.geometry.Affine`) mesh."""
         if self.renderer_name == "none":  # a model trained without rendering: every vertex
             with torch.no_grad():
                 return similarity.apply(mesh.vertices.to(similarity.dtype))
@@ -386,11 +387,14 @@ class PoseEstimator:
                         pixels=pixels,
                         stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
                     )
-                refined, shape = refinement.similarity, mesh
+                refined, shape, frame = refinement.similarity, mesh, refinement.similarity
                 if refinement.stretch is not None:  # the stretched mesh, renormalised
+                    frame = Affine.stretched(refined, refinement.stretch)
                     refined, shape = stretched_shape(refined, mesh, refinement.stretch)
                 overlap = refinement.start_overlap
-                seen = self.visible_points(refined, shape, observed.double(), intrinsics)
+                # (the unstretched mesh through the affine frame: the same surface, and the
+                # renderer keeps the BVH it holds)
+                seen = self.visible_points(frame, mesh, observed.double(), intrinsics)
                 polished = consistency(seen, observed.double(), float(refined.scale)).score
                 if polished >= score:  # keep the more render-consistent of the two
                     similarity, visible, score, mesh = refined, seen, polished, shape

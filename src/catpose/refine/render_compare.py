@@ -219,6 +219,12 @@ def render_and_compare(
         crop_renderer: A :class:`~catpose.render.crops.ObjectCropRenderer`.
         iterations: Most Adam steps.
         rotation_lr, translation_lr, scale_lr: Step sizes (radians, metres, log-scale).
+            Twice these (with the stretch) took 7 and 17 % fewer steps on the two
+            development sets of :data:`STRETCH` at 10 deg / 5 cm 88.8 and 75.6 (these:
+            87.9, 74.7), but ended a clean synthetic camera behind an occluder
+            (``tests/refine``) at 3.1 deg / 0.9 mm / 1.5 % instead of 0.8 deg / 0.5 mm /
+            0.07 %, and on the demo's and the tabletop test scenes came out 1.3-1.8
+            points lower at 10 deg / 5 cm with no time saved: not adopted.
         patience: Steps without a 1 % improvement before stopping.
         seed: Monte Carlo seed of the renders.
         axis: ``(3,)`` camera-frame direction: the rotation is corrected only by a turn
@@ -284,7 +290,7 @@ def render_and_compare(
     best_loss, best_pose, best_stretch, losses, stall = float("inf"), pose, None, [], 0
     if stretches:
         best_stretch = torch.ones(3, dtype=torch.float64)
-    step, overlap, start_overlap = 0, None, None
+    step, overlap, start_overlap, best_render = 0, None, None, None
     with backend.serial_torch():
         for step in range(1, iterations + 1):
             candidate, factors = current()
@@ -293,7 +299,7 @@ def render_and_compare(
                 out = renderer.render(vertices, faces, seed=seed + step, window=window, frame=frame)
                 loss = pixel_loss(out, in_window).loss
                 if step == 1:
-                    start_overlap = overlap = silhouette_overlap(out, in_window)
+                    start_overlap = silhouette_overlap(out, in_window)
             else:
                 loss = geometric_consistency_loss(
                     renderer,
@@ -310,8 +316,8 @@ def render_and_compare(
                 best_loss, best_pose, stall = value, candidate.detach(), 0
                 if factors is not None:
                     best_stretch = factors.detach()
-                if in_window is not None and step > 1:
-                    overlap = silhouette_overlap(out, in_window)
+                if in_window is not None:
+                    best_render = out if step > 1 else None
             else:
                 stall += 1
                 if stall >= patience:
@@ -319,6 +325,10 @@ def render_and_compare(
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
+    if in_window is not None:  # the overlap of the kept step's render, computed once
+        overlap = (
+            start_overlap if best_render is None else silhouette_overlap(best_render, in_window)
+        )
     return RefineResult(best_pose, losses, step, overlap, start_overlap, best_stretch)
 
 

@@ -5,21 +5,22 @@ from __future__ import annotations
 
 import torch
 
-from catpose.geometry import Similarity, TriangleMesh
+from catpose.geometry import Affine, Similarity, TriangleMesh
 
 __all__ = ["visible_points"]
 
 
 @torch.no_grad()
 def visible_points(
-    crop_renderer, similarity: Similarity, mesh: TriangleMesh, observed: torch.Tensor
+    crop_renderer, similarity: Similarity | Affine, mesh: TriangleMesh, observed: torch.Tensor
 ) -> torch.Tensor:
     """Camera-frame points lifted from the rendered depth of the posed mesh.
 
     Args:
         crop_renderer: An :class:`~catpose.render.crops.ObjectCropRenderer` (its window
             is placed around ``observed``).
-        similarity: Object (normalised frame) -> camera pose of ``mesh``.
+        similarity: Object (normalised frame) -> camera pose of ``mesh`` (or an affine
+            map: a stretched pose).
         mesh: The mesh, normalised object frame.
         observed: ``(N, 3)`` camera-frame observed points (they place the crop).
 
