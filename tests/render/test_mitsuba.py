@@ -523,43 +523,54 @@ def _frame(angle, translation, scale):
     return Similarity(torch.tensor(scale, dtype=torch.float64), rotation, t)
 
 
-def test_render_through_a_frame_matches_ray_casting_the_posed_mesh_without_rebuilds():
-    """``render(object_vertices, frame=pose)`` draws the mesh where ``pose`` puts it
-    (trimesh ray casting of the posed mesh is the oracle) for several poses, while the
-    BVH is built once: only the rays are taken into the object's frame."""
+def _count_rebuilds(monkeypatch) -> list[bool]:
+    """Record, for every :meth:`MitsubaRayCaster.update`, whether it reloaded vertices."""
     from catpose.render.edge_sampling import MitsubaRayCaster
 
-    box = trimesh.creation.box(extents=[1.0, 0.7, 0.8])
-    box.apply_translation([0.1, 0.0, -0.05])
-    vertices = torch.tensor(box.vertices, dtype=torch.float64)
-    faces = torch.tensor(box.faces)
-    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
-    builds = []
-    original = MitsubaRayCaster.update
+    builds, original = [], MitsubaRayCaster.update
 
     def counting(self, *args, **kwargs):
         before = list(self._positions)
         original(self, *args, **kwargs)
         builds.append(any(a is not b for a, b in zip(before, self._positions, strict=True)))
 
-    MitsubaRayCaster.update = counting
-    try:
-        for angle, translation, scale in [
-            ([0.4, 0.7, 0.2], [0.05, -0.03, 1.0], 0.28),
-            ([0.1, -0.5, 0.3], [-0.02, 0.02, 0.9], 0.25),
-            ([-0.3, 1.2, 0.0], [0.0, 0.01, 1.1], 0.31),
-        ]:
-            frame = _frame(angle, translation, scale)
-            out = renderer.render(vertices, faces, seed=0, frame=frame)
-            moved = box.copy()
-            moved.vertices = frame.apply(vertices).numpy()
-            depth, coverage = _oracle_render(moved, CAMERA)
-            interior = (coverage == 1.0) & (out.mask.numpy() > 0.9999)
-            assert interior.sum() > 200
-            assert np.abs(out.depth.numpy()[interior] - depth[interior]).mean() < 1e-4
-            assert np.abs(out.mask.numpy() - coverage).mean() < 0.01
-    finally:
-        MitsubaRayCaster.update = original
+    monkeypatch.setattr(MitsubaRayCaster, "update", counting)
+    return builds
+
+
+def _offset_box():
+    """A box off its centre: trimesh mesh, ``(V, 3)`` float64 vertices, faces."""
+    box = trimesh.creation.box(extents=[1.0, 0.7, 0.8])
+    box.apply_translation([0.1, 0.0, -0.05])
+    return box, torch.tensor(box.vertices, dtype=torch.float64), torch.tensor(box.faces)
+
+
+def _assert_renders_like_ray_casting(out, moved):
+    """``out`` against trimesh ray casting of the explicitly moved mesh."""
+    depth, coverage = _oracle_render(moved, CAMERA)
+    interior = (coverage == 1.0) & (out.mask.numpy() > 0.9999)
+    assert interior.sum() > 200
+    assert np.abs(out.depth.numpy()[interior] - depth[interior]).mean() < 1e-4
+    assert np.abs(out.mask.numpy() - coverage).mean() < 0.01
+
+
+def test_render_through_a_frame_matches_ray_casting_the_posed_mesh_without_rebuilds(monkeypatch):
+    """``render(object_vertices, frame=pose)`` draws the mesh where ``pose`` puts it
+    (trimesh ray casting of the posed mesh is the oracle) for several poses, while the
+    BVH is built once: only the rays are taken into the object's frame."""
+    box, vertices, faces = _offset_box()
+    renderer = MitsubaDepthRenderer(CAMERA, spp=64)
+    builds = _count_rebuilds(monkeypatch)
+    for angle, translation, scale in [
+        ([0.4, 0.7, 0.2], [0.05, -0.03, 1.0], 0.28),
+        ([0.1, -0.5, 0.3], [-0.02, 0.02, 0.9], 0.25),
+        ([-0.3, 1.2, 0.0], [0.0, 0.01, 1.1], 0.31),
+    ]:
+        frame = _frame(angle, translation, scale)
+        out = renderer.render(vertices, faces, seed=0, frame=frame)
+        moved = box.copy()
+        moved.vertices = frame.apply(vertices).numpy()
+        _assert_renders_like_ray_casting(out, moved)
     assert builds == [True, False, False]
 
 
@@ -592,44 +603,25 @@ def test_gradients_through_a_frame_match_finite_differences(field):
         assert abs(float(ad[axis] - fd[axis])) < 0.05 * abs(float(fd[axis])), (axis, ad, fd)
 
 
-def test_render_through_a_stretched_frame_matches_ray_casting_the_stretched_mesh():
+def test_render_through_a_stretched_frame_matches_ray_casting_the_stretched_mesh(monkeypatch):
     """An :class:`~catpose.geometry.Affine` frame (a pose with a stretch along the
     object's axes) draws the mesh stretched and posed (trimesh ray casting of the
     explicitly moved mesh is the oracle), still without rebuilding the BVH."""
     from catpose.geometry import Affine
-    from catpose.render.edge_sampling import MitsubaRayCaster
 
-    box = trimesh.creation.box(extents=[1.0, 0.7, 0.8])
-    box.apply_translation([0.1, 0.0, -0.05])
-    vertices = torch.tensor(box.vertices, dtype=torch.float64)
-    faces = torch.tensor(box.faces)
+    box, vertices, faces = _offset_box()
     renderer = MitsubaDepthRenderer(CAMERA, spp=64)
-    builds = []
-    original = MitsubaRayCaster.update
-
-    def counting(self, *args, **kwargs):
-        before = list(self._positions)
-        original(self, *args, **kwargs)
-        builds.append(any(a is not b for a, b in zip(before, self._positions, strict=True)))
-
-    MitsubaRayCaster.update = counting
-    try:
-        pose = _frame([0.4, 0.7, 0.2], [0.05, -0.03, 1.0], 0.25)
-        for stretch in ([1.0, 1.0, 1.0], [1.4, 0.8, 1.0], [0.7, 1.3, 1.2]):
-            frame = Affine.stretched(pose, torch.tensor(stretch, dtype=torch.float64))
-            out = renderer.render(vertices, faces, seed=0, frame=frame)
-            moved = box.copy()  # s R (k * p) + t in NumPy
-            moved.vertices = (
-                0.25 * (box.vertices * np.array(stretch)) @ pose.rotation.numpy().T
-                + pose.translation.numpy()
-            )
-            depth, coverage = _oracle_render(moved, CAMERA)
-            interior = (coverage == 1.0) & (out.mask.numpy() > 0.9999)
-            assert interior.sum() > 200
-            assert np.abs(out.depth.numpy()[interior] - depth[interior]).mean() < 1e-4
-            assert np.abs(out.mask.numpy() - coverage).mean() < 0.01
-    finally:
-        MitsubaRayCaster.update = original
+    builds = _count_rebuilds(monkeypatch)
+    pose = _frame([0.4, 0.7, 0.2], [0.05, -0.03, 1.0], 0.25)
+    for stretch in ([1.0, 1.0, 1.0], [1.4, 0.8, 1.0], [0.7, 1.3, 1.2]):
+        frame = Affine.stretched(pose, torch.tensor(stretch, dtype=torch.float64))
+        out = renderer.render(vertices, faces, seed=0, frame=frame)
+        moved = box.copy()  # s R (k * p) + t in NumPy
+        moved.vertices = (
+            0.25 * (box.vertices * np.array(stretch)) @ pose.rotation.numpy().T
+            + pose.translation.numpy()
+        )
+        _assert_renders_like_ray_casting(out, moved)
     assert builds == [True, False, False]
 
 

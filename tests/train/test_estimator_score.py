@@ -129,9 +129,10 @@ def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_cro
     for index in items:
         item = train[index]
         args = (item["points"].double(), item["intrinsics"], item["category"])
-        base = select.estimate_points(*args, seed=index).mesh.vertices.double().numpy()
-        assert np.array_equal(rigid.estimate_points(*args, seed=index).mesh.vertices.numpy(),
-                              select.estimate_points(*args, seed=index).mesh.vertices.numpy())  # fmt: skip
+        deformed = select.estimate_points(*args, seed=index).mesh.vertices
+        rigid_mesh = rigid.estimate_points(*args, seed=index).mesh.vertices
+        assert np.array_equal(rigid_mesh.numpy(), deformed.numpy())
+        base = deformed.double().numpy()
         result = stretched.estimate_points(*args, seed=index)
         new = result.mesh.vertices.double().numpy()
         for axis in range(3):
