@@ -22,6 +22,7 @@ from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
+    PARTS,
     SCORE_TOLERANCE,
     STRETCH,
     TURNS,
@@ -41,6 +42,7 @@ from catpose.refine import (
     visible_points,
 )
 from catpose.shapes import category_info, template
+from catpose.shapes.parts import template_part
 
 __all__ = [
     "REFINEMENTS",
@@ -105,6 +107,9 @@ class PoseResult:
             the observed mask; the evaluation ranks detections by it.
         category: The category.
         visible: Points lifted from the rendered pose (camera frame).
+        part: ``(parameter, value)`` of the movable part render-and-compare fitted
+            (e.g. ``("lid_angle_deg", 126.4)``, in the shape family's units:
+            :mod:`catpose.shapes.parts`), or None.
     """
 
     similarity: Similarity
@@ -113,6 +118,7 @@ class PoseResult:
     score: float
     category: str
     visible: torch.Tensor
+    part: tuple[str, float] | None = None
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
         """``(sRT 4x4, box extents before scale)`` for the NOCS metrics."""
@@ -128,7 +134,15 @@ class PoseResult:
             "size": self.size.tolist(),
             "scale": float(self.similarity.scale),
             "score": self.score,
+            **({} if self.part is None else {"part": {self.part[0]: self.part[1]}}),
         }
+
+
+def _has_template_topology(mesh, category: str) -> bool:
+    """Whether ``mesh`` has the faces of ``category``'s template (e.g. is the template or
+    DeformNet's deformation of it), so that the template's movable part applies."""
+    faces, reference = getattr(mesh, "faces", None), template(category).faces
+    return faces is not None and (faces is reference or torch.equal(faces, reference))
 
 
 def _checked_images(depth, mask, intrinsics: Intrinsics) -> tuple[torch.Tensor, torch.Tensor]:
@@ -181,6 +195,10 @@ class PoseEstimator:
         stretch: With ``refine="rc"``, also fit the deformed mesh's stretch along its own
             axes for the categories of :data:`catpose.refine.STRETCH` (the reported mesh
             and size are the stretched ones); False refines the pose only.
+        parts: With ``refine="rc"``, also fit the motion of the template's movable part
+            for the categories of :data:`catpose.refine.PARTS` (the laptop's lid angle:
+            :func:`catpose.shapes.parts.template_part`); the reported mesh is the moved
+            one and :attr:`PoseResult.part` its parameter.
 
     Raises:
         ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.
@@ -196,6 +214,7 @@ class PoseEstimator:
         support: bool = True,
         score_tolerance: float = SCORE_TOLERANCE,
         stretch: bool = True,
+        parts: bool = True,
     ):
         if refine not in REFINEMENTS:
             raise ConfigError(f"refine must be one of {', '.join(REFINEMENTS)}, got {refine!r}")
@@ -205,7 +224,7 @@ class PoseEstimator:
         self.deform_net = deform_net.eval()
         self.registration_net = registration_net.eval()
         self.config, self.refine, self.support = config, refine, bool(support)
-        self.stretch = bool(stretch)
+        self.stretch, self.parts = bool(stretch), bool(parts)
         self.renderer_name = renderer or config.register.render.renderer
         self._crops: dict[Intrinsics, object] = {}
 
@@ -218,6 +237,7 @@ class PoseEstimator:
         support: bool = True,
         score_tolerance: float = SCORE_TOLERANCE,
         stretch: bool = True,
+        parts: bool = True,
     ) -> PoseEstimator:
         """Load ``RUN/register/best.ckpt`` (or a checkpoint file given directly)."""
         from catpose.train.checkpoints import load_checkpoint
@@ -244,7 +264,15 @@ class PoseEstimator:
                 f"{path}: checkpoint does not fit the networks of its config ({exc})"
             ) from None
         return cls(
-            deform, registration, config, refine, renderer, support, score_tolerance, stretch
+            deform,
+            registration,
+            config,
+            refine,
+            renderer,
+            support,
+            score_tolerance,
+            stretch,
+            parts,
         )
 
     def _crop_renderer(self, intrinsics: Intrinsics):
@@ -354,7 +382,7 @@ class PoseEstimator:
                 seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
             return pose, seen
 
-        overlap = None
+        overlap, fitted_part = None, None
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
         elif self.refine in ("select", "rc"):
@@ -374,6 +402,9 @@ class PoseEstimator:
             )
             similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
             if self.refine == "rc":  # the kept hypothesis polished by the renderer
+                part = template_part(info.name) if self.parts and info.name in PARTS else None
+                if part is not None and not _has_template_topology(tpl, info.name):
+                    part = None  # another mesh (the instance-level protocol's)
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
                 with torch.enable_grad():
@@ -386,19 +417,34 @@ class PoseEstimator:
                         axis=axis,
                         pixels=pixels,
                         stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
+                        part=part,
                     )
-                refined, shape, frame = refinement.similarity, mesh, refinement.similarity
-                if refinement.stretch is not None:  # the stretched mesh, renormalised
+                refined, frame, moved = refinement.similarity, refinement.similarity, mesh
+                if refinement.part is not None:  # the part moved as fitted
+                    moved = TriangleMesh(part.move(mesh.vertices, refinement.part), mesh.faces)
+                if refinement.stretch is not None:
                     frame = Affine.stretched(refined, refinement.stretch)
-                    refined, shape = stretched_shape(refined, mesh, refinement.stretch)
+                shape = moved
+                if refinement.stretch is not None or refinement.part is not None:
+                    # the fitted mesh back in the normalised object frame
+                    refined, shape = stretched_shape(
+                        refined,
+                        moved,
+                        torch.ones(3) if refinement.stretch is None else refinement.stretch,
+                    )
                 overlap = refinement.start_overlap
                 # (the unstretched mesh through the affine frame: the same surface, and the
                 # renderer keeps the BVH it holds)
-                seen = self.visible_points(frame, mesh, observed.double(), intrinsics)
+                seen = self.visible_points(frame, moved, observed.double(), intrinsics)
                 polished = consistency(seen, observed.double(), float(refined.scale)).score
                 if polished >= score:  # keep the more render-consistent of the two
                     similarity, visible, score, mesh = refined, seen, polished, shape
                     overlap = refinement.overlap
+                    if refinement.part is not None:
+                        fitted_part = (
+                            part.motion.parameter,
+                            part.parameter_value(refinement.part),
+                        )
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         score = consistency(
@@ -408,7 +454,13 @@ class PoseEstimator:
             score *= overlap
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
-            similarity, float(similarity.scale) * extents, mesh, score, info.name, visible
+            similarity,
+            float(similarity.scale) * extents,
+            mesh,
+            score,
+            info.name,
+            visible,
+            fitted_part,
         )
 
     def estimate(

@@ -334,3 +334,61 @@ def test_refinement_refuses_an_unknown_stretch():
     truth, observed, _ = _case(mesh)
     with pytest.raises(InputError, match="stretch must be one of"):
         render_and_compare(truth, mesh, observed, _crops("mitsuba"), stretch="sideways")
+
+
+def test_refinement_fits_the_laptop_lids_opening_angle():
+    """A laptop of the family's mean shape but with its lid opened to 128 deg (the
+    template's: 110), built by the family's own boolean construction and observed by
+    trimesh ray casting at a known upright pose; render-and-compare from the true pose
+    of the template fits the lid's turn: the fitted angle is within 3 deg of 128, the
+    moved template (renormalised) is far closer to the true shape than the template
+    (Chamfer by trimesh sampling and scipy), and the pose stays within 2 deg / 5 mm.
+    Without ``part`` no motion is reported."""
+    import dataclasses
+
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+    from catpose.shapes import _normalised as normalised_instance
+    from catpose.shapes.families import FAMILIES
+    from catpose.shapes.parts import template_part
+
+    mesh, part = template("laptop"), template_part("laptop")
+    truth, _, _ = _case(mesh)
+    opened = normalised_instance(dataclasses.replace(FAMILIES["laptop"].mean(), lid_angle_deg=128.0).build())[0]  # fmt: skip
+    # The true laptop placed where the template's pose puts the family's frame: same
+    # scale per family unit, same centre of the base's hinge (the bounding boxes differ).
+    low, high = (torch.tensor(b) for b in FAMILIES["laptop"].mean().parts_bounds())
+    family_low, family_high = (torch.tensor(b) for b in dataclasses.replace(FAMILIES["laptop"].mean(), lid_angle_deg=128.0).parts_bounds())  # fmt: skip
+    size = (family_high - family_low).norm() / (high - low).norm()
+    shift = ((family_high + family_low) / 2 - (high + low) / 2) / (high - low).norm()
+    in_template_frame = opened.vertices.double() * size + shift
+    depth, owner = _ray_cast_scene([(truth.apply(in_template_frame), opened.faces)])
+    mask = owner == 0
+    observed = backproject(depth, INTRINSICS, mask)
+    up = truth.rotation[:, 1]
+    result = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=80,
+                                patience=10, axis=up, pixels=pixel_observation(depth, mask),
+                                part=part)  # fmt: skip
+    assert result.part is not None
+    assert abs(part.parameter_value(result.part) - 128.0) < 3.0, part.parameter_value(result.part)
+    relative = (result.similarity.rotation.T @ truth.rotation).numpy()
+    rotation_error = np.degrees(Rotation.from_matrix(relative).magnitude())
+    translation_error = float((result.similarity.translation - truth.translation).norm())
+    assert rotation_error < 2.0 and translation_error < 0.005, (rotation_error, translation_error)
+    moved = TriangleMesh(_normalised(part.move(mesh.vertices.double(), result.part)), mesh.faces)
+    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), opened)
+    after = _surface_chamfer(moved, opened)
+    assert after < 0.2 * before, (before, after)
+    rigid = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=2,
+                               axis=up, pixels=pixel_observation(depth, mask))  # fmt: skip
+    assert rigid.part is None
+
+
+def test_refinement_refuses_a_part_of_another_topology():
+    from catpose.errors import InputError
+    from catpose.shapes.parts import template_part
+
+    mesh = template("can")
+    truth, observed, _ = _case(mesh)
+    with pytest.raises(InputError, match="laptop part: vertices must be"):
+        render_and_compare(truth, mesh, observed, _crops("mitsuba"), part=template_part("laptop"))

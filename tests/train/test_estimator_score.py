@@ -148,3 +148,69 @@ def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_cro
         proportions = extents / (base.max(0) - base.min(0))
         changed += proportions.max() / proportions.min() > 1.01
     assert changed > 0
+
+
+def _ray_cast(vertices: torch.Tensor, faces: torch.Tensor, camera):
+    """Depth and hit mask of one mesh by trimesh ray casting (the observation)."""
+    import numpy as np
+    import trimesh
+    from trimesh.ray.ray_triangle import RayMeshIntersector
+
+    scene = trimesh.Trimesh(vertices.numpy(), faces.numpy(), process=False)
+    u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
+    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy,
+                     np.ones(u.shape)], -1).reshape(-1, 3)  # fmt: skip
+    _, ray_ids, hits = RayMeshIntersector(scene).intersects_id(
+        np.zeros_like(rays), rays, multiple_hits=False, return_locations=True
+    )
+    depth = np.zeros(rays.shape[0])
+    depth[ray_ids] = hits[:, 2]
+    depth = torch.tensor(depth.reshape(camera.height, camera.width))
+    return depth, depth > 0
+
+
+def test_rc_fits_a_laptops_lid_and_reports_its_angle(stage_and_crops):
+    """A laptop with its lid at 135 deg (the family's own construction), ray cast by
+    trimesh at an upright pose: ``rc`` reports the fitted lid angle within the family's
+    range, and its mesh is ``select``'s deformed template with the lid turned by that
+    angle's difference to the template's 110 deg, renormalised (bounding box centred,
+    unit diagonal), the size the pose's scale times its extents; ``parts=False`` fits
+    and reports none."""
+    import dataclasses
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Intrinsics, Similarity, backproject
+    from catpose.refine import pixel_observation
+    from catpose.shapes import _normalised
+    from catpose.shapes.families import FAMILIES
+    from catpose.shapes.parts import template_part
+
+    stage, _ = stage_and_crops
+    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
+    laptop = _normalised(dataclasses.replace(FAMILIES["laptop"].mean(), lid_angle_deg=135.0).build())[0]  # fmt: skip
+    rotation = UPRIGHT @ torch.tensor(Rotation.from_euler("y", 150, degrees=True).as_matrix())
+    truth = Similarity(torch.tensor(0.3, dtype=torch.float64), rotation,
+                       torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+    depth, mask = _ray_cast(truth.apply(laptop.vertices.double()), laptop.faces, camera)
+    observed = backproject(depth, camera, mask)
+    pixels = pixel_observation(depth, mask)
+    make = lambda refine, **options: PoseEstimator(  # noqa: E731
+        stage.deform_net, stage.net.eval(), stage.config, refine, **options
+    )
+    args = (observed, camera, "laptop")
+    deformed = make("select").estimate_points(*args, seed=0, pixels=pixels).mesh.vertices.double()
+    result = make("rc").estimate_points(*args, seed=0, pixels=pixels)
+    assert result.part is not None and result.part[0] == "lid_angle_deg"
+    assert 70.0 <= result.part[1] <= 150.0
+    moved = template_part("laptop").move(deformed, np.radians(result.part[1] - 110.0)).numpy()
+    low, high = moved.min(0), moved.max(0)
+    expected = (moved - (low + high) / 2) / np.linalg.norm(high - low)
+    np.testing.assert_allclose(result.mesh.vertices.double().numpy(), expected, atol=1e-6)
+    extents = expected.max(0) - expected.min(0)
+    np.testing.assert_allclose(result.size, float(result.similarity.scale) * extents, rtol=1e-5)
+    assert result.to_dict()["part"] == {"lid_angle_deg": result.part[1]}
+    rigid = make("rc", parts=False).estimate_points(*args, seed=0, pixels=pixels)
+    assert rigid.part is None and "part" not in rigid.to_dict()

@@ -68,11 +68,16 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "(the default, the best measured: select's pick refined through the model's "
         "differentiable renderer on a per-pixel depth and silhouette comparison that skips "
         "occluded pixels, fitting the shape's stretch along its axes for bottles, bowls, cans "
-        "and cameras too; about 2x select's time)",
+        "and cameras and the laptop's lid angle too (reported as part: lid_angle_deg); about "
+        "2x select's time)",
     )
     parser.add_argument(
         "--no-stretch", action="store_true",
         help="with --refine rc, refine the pose only (keep the deformed template's proportions)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-parts", action="store_true",
+        help="with --refine rc, do not fit the laptop's lid angle (keep the deformed template's)",
     )  # fmt: skip
     parser.add_argument(
         "--no-support", action="store_true",
@@ -153,7 +158,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: {assignment.skipped_line()}", file=sys.stderr)
     backend.init()
     estimator = PoseEstimator.from_checkpoint(
-        args.model, refine=args.refine, support=not args.no_support, stretch=not args.no_stretch
+        args.model,
+        refine=args.refine,
+        support=not args.no_support,
+        stretch=not args.no_stretch,
+        parts=not args.no_parts,
     )
     frame = estimator.estimate_frame(
         torch.from_numpy(depth), torch.from_numpy(mask.astype(np.int64)), intrinsics,

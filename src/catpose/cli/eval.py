@@ -27,7 +27,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--methods",
         default="ours,ours+icp,icp",
         help="comma-separated: icp, ours, ours+icp, ours+select, ours+rc, ours+rc-rigid (rc "
-        "without fitting the shape's stretch), ours+rc-interior, ours+rc-softras, ours-nodef",
+        "fitting the pose only, neither the shape's stretch nor its movable part), "
+        "ours+rc-noparts (rc without the laptop's lid / camera's lens motion), "
+        "ours+rc-interior, ours+rc-softras, ours-nodef",
     )
     parser.add_argument(
         "--iou-mode", choices=("correct", "legacy"), default="correct", help="3D IoU convention"

@@ -77,6 +77,7 @@ METHODS = (
     "ours+select",
     "ours+rc",
     "ours+rc-rigid",
+    "ours+rc-noparts",
     "ours+rc-interior",
     "ours+rc-softras",
     "ours-nodef",
@@ -90,7 +91,8 @@ _ESTIMATORS = {
     "ours+icp": {"refine": "icp"},
     "ours+select": {"refine": "select"},
     "ours+rc": {"refine": "rc", "renderer": "mitsuba"},
-    "ours+rc-rigid": {"refine": "rc", "renderer": "mitsuba", "stretch": False},
+    "ours+rc-rigid": {"refine": "rc", "renderer": "mitsuba", "stretch": False, "parts": False},
+    "ours+rc-noparts": {"refine": "rc", "renderer": "mitsuba", "parts": False},
     "ours+rc-interior": {"refine": "rc", "renderer": "mitsuba-interior"},
     "ours+rc-softras": {"refine": "rc", "renderer": "softras"},
 }

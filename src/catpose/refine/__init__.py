@@ -8,7 +8,7 @@ evaluation).
   that points the handle at the observed one (:func:`find_handle`).
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
   differentiable renderer, and on the mesh's stretch along its axes (:data:`STRETCH`,
-  :func:`stretched_shape`).
+  :func:`stretched_shape`) and its movable part (:data:`PARTS`: the laptop's lid).
 - :func:`support_plane`, :func:`upright`: the table's normal as the objects' up axis;
   with it, both refinements start upright and rotate only about it.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
@@ -38,6 +38,7 @@ from catpose.refine.pixels import (
     points_observation,
 )
 from catpose.refine.render_compare import (
+    PARTS,
     STRETCH,
     STRETCH_MODES,
     PixelLoss,
@@ -56,6 +57,7 @@ __all__ = [
     "HANDLE_CATEGORIES",
     "Handle",
     "ICP_PASSES",
+    "PARTS",
     "PixelLoss",
     "PixelObservation",
     "RefineResult",

@@ -22,6 +22,11 @@ With ``stretch`` the shape is fitted too: the mesh is stretched along its own ax
 :func:`stretched_shape` turns the result back into a mesh in the normalised object frame
 and a similarity. :data:`STRETCH` says which categories it is used for by
 :class:`catpose.pipeline.PoseEstimator`.
+
+With ``part`` (a template's movable part, :func:`catpose.shapes.parts.template_part`: the
+laptop's lid, the camera's lens) the part's motion is fitted as well: the mesh's vertices
+move every step, so the renderer rebuilds its BVH each step (about 2 ms for these
+meshes).
 """
 
 from __future__ import annotations
@@ -37,10 +42,12 @@ from catpose.geometry import Affine, Similarity, TriangleMesh, axis_angle_to_mat
 from catpose.losses import geometric_consistency_loss
 from catpose.refine.pixels import PixelObservation, WindowObservation, observation_in_window
 from catpose.render.base import RenderOutput
+from catpose.shapes.parts import TemplatePart
 
 __all__ = [
     "DEPTH_SCALE",
     "OCCLUSION_MARGIN",
+    "PARTS",
     "STRETCH",
     "STRETCH_MODES",
     "PixelLoss",
@@ -81,6 +88,18 @@ the first. Laptops get none: their shapes differ by the lid's opening angle, whi
 stretch cannot follow (stretched, their CD rose). Mugs get none: the radial stretch also
 stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 cm. The
 refinement takes about 12 % longer with the stretch (more steps before it stops)."""
+
+
+PARTS = ("laptop",)
+"""The categories whose template's movable part (:func:`catpose.shapes.parts.template_part`)
+render-and-compare fits in :class:`catpose.pipeline.PoseEstimator`: the laptop's lid
+angle. Measured on the tabletop-spec development set (93 instances, 20 laptops; demo
+model): laptops' shape CD (x1e-3) 3.16 -> 1.70, 5 deg / 5 cm 40.8 -> 56.5, 10 deg / 5 cm
+53.4 -> 67.4, IoU75 30.6 -> 46.8 (mAP %); fitted lid angles within 2 deg of the truth for
+most laptops. The camera's lens length is not fitted: on the same set its fits missed the
+truth by 0.23 of the body's width on average (the range is 0.9) and its CD rose
+6.19 -> 7.44; starting the part from the best of five values over its range instead of
+the rest made the laptops' fits worse (mean angle error 7.7 -> 10.1 deg)."""
 
 
 class PixelLoss(NamedTuple):
@@ -184,6 +203,8 @@ class RefineResult:
     start_overlap: The same of the starting pose's render (None without ``pixels``).
     stretch: ``(3,)`` per-axis factors (object frame) of ``similarity``'s step, or None
         without ``stretch`` (:func:`stretched_shape` makes the mesh and pose of both).
+    part: The movable part's motion of ``similarity``'s step (radians or factor,
+        :meth:`catpose.shapes.parts.TemplatePart.move`), or None without ``part``.
     """
 
     similarity: Similarity
@@ -192,6 +213,7 @@ class RefineResult:
     overlap: float | None = None
     start_overlap: float | None = None
     stretch: torch.Tensor | None = None
+    part: float | None = None
 
 
 def render_and_compare(
@@ -209,6 +231,8 @@ def render_and_compare(
     pixels: PixelObservation | None = None,
     stretch: str = "none",
     stretch_lr: float = 0.02,
+    part: TemplatePart | None = None,
+    part_lr: float = 0.02,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -234,9 +258,15 @@ def render_and_compare(
             :func:`pixel_loss` instead of the lifted-point Chamfer.
         stretch: Also fit per-axis stretch factors of the mesh (:data:`STRETCH_MODES`).
         stretch_lr: Their step size (log-factor per step).
+        part: Also fit the motion of this movable part of the template (``mesh`` must
+            have the template's vertices, e.g. DeformNet's deformation of it), within
+            the part's range.
+        part_lr: Its step size (radians per step for a turn, factor per step for an
+            extension).
 
     Raises:
-        InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown.
+        InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
+            ``mesh`` does not have ``part``'s template's vertex count.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
@@ -250,6 +280,8 @@ def render_and_compare(
         factor = int(round(crop_renderer.intrinsics.fx / camera.fx))
         in_window = observation_in_window(pixels, window, factor)
     vertices, faces = mesh.vertices.double(), mesh.faces
+    if part is not None:
+        part.move(vertices, part.at_rest)  # refuses a mesh of another topology
     turns = 3
     if axis is not None:  # the turn's axis in the object frame, where the correction acts
         local_axis = pose.rotation.T @ (axis.double() / axis.double().norm())
@@ -259,15 +291,25 @@ def render_and_compare(
     # One vector of every correction in units of its step size: Adam's steps do not
     # depend on a gradient's scale, so this is Adam with one step size per part.
     stretches = {"none": 0, "radial": 2, "free": 3}[stretch]
+    moves = 0 if part is None else 1
     step_sizes = torch.tensor(
-        [rotation_lr] * turns + [translation_lr] * 3 + [scale_lr] + [stretch_lr] * stretches,
+        [rotation_lr] * turns
+        + [translation_lr] * 3
+        + [scale_lr]
+        + [stretch_lr] * stretches
+        + [part_lr] * moves,
         dtype=torch.float64,
     )
-    unit = torch.zeros(turns + 4 + stretches, dtype=torch.float64, requires_grad=True)
+    unit = torch.zeros(turns + 4 + stretches + moves, dtype=torch.float64, requires_grad=True)
     optimizer = torch.optim.Adam([unit], lr=1.0)
 
-    def current() -> tuple[Similarity, torch.Tensor | None]:
+    def current() -> tuple[Similarity, torch.Tensor | None, torch.Tensor | None]:
+        """The step's pose, stretch factors (or None) and part motion (or None)."""
         correction = unit * step_sizes
+        motion = None
+        if moves:
+            motion = (part.at_rest + correction[-1]).clamp(part.low, part.high)
+            correction = correction[:-1]
         if axis is not None:  # Rodrigues' formula for the turn about local_axis
             angle = correction[0]
             turn = identity + torch.sin(angle) * cross + (1 - torch.cos(angle)) * cross_squared
@@ -280,42 +322,44 @@ def render_and_compare(
         )
         logs = correction[turns + 4 :]
         if stretches == 0:
-            return moved, None
+            return moved, None, motion
         if stretches == 2:  # radial: x and z share a factor
             logs = torch.stack((logs[0], logs[1], logs[0]))
         # Volume-preserving (the scale is the pose's): the mean's gradient is zero, so
         # the optimiser never moves the part the scale already has.
-        return moved, torch.exp(logs - logs.mean())
+        return moved, torch.exp(logs - logs.mean()), motion
+
+    def objective(shape: torch.Tensor, frame, render_seed: int) -> tuple[torch.Tensor, object]:
+        """The loss of one render (and the render, None without pixels)."""
+        if in_window is not None:
+            out = renderer.render(shape, faces, seed=render_seed, window=window, frame=frame)
+            return pixel_loss(out, in_window).loss, out
+        loss = geometric_consistency_loss(
+            renderer, frame.apply(shape), faces, observed, camera, window, seed=render_seed
+        ).loss
+        return loss, None
 
     best_loss, best_pose, best_stretch, losses, stall = float("inf"), pose, None, [], 0
+    best_motion = None if part is None else part.at_rest
     if stretches:
         best_stretch = torch.ones(3, dtype=torch.float64)
     step, overlap, start_overlap, best_render = 0, None, None, None
     with backend.serial_torch():
         for step in range(1, iterations + 1):
-            candidate, factors = current()
+            candidate, factors, motion = current()
             frame = candidate if factors is None else Affine.stretched(candidate, factors)
-            if in_window is not None:
-                out = renderer.render(vertices, faces, seed=seed + step, window=window, frame=frame)
-                loss = pixel_loss(out, in_window).loss
-                if step == 1:
-                    start_overlap = silhouette_overlap(out, in_window)
-            else:
-                loss = geometric_consistency_loss(
-                    renderer,
-                    frame.apply(vertices),
-                    faces,
-                    observed,
-                    camera,
-                    window,
-                    seed=seed + step,
-                ).loss
+            shape = vertices if motion is None else part.move(vertices, motion)
+            loss, out = objective(shape, frame, seed + step)
+            if in_window is not None and step == 1:
+                start_overlap = silhouette_overlap(out, in_window)
             value = float(loss.detach())
             losses.append(value)
             if value < best_loss * 0.99:
                 best_loss, best_pose, stall = value, candidate.detach(), 0
                 if factors is not None:
                     best_stretch = factors.detach()
+                if motion is not None:
+                    best_motion = float(motion.detach())
                 if in_window is not None:
                     best_render = out if step > 1 else None
             else:
@@ -329,7 +373,7 @@ def render_and_compare(
         overlap = (
             start_overlap if best_render is None else silhouette_overlap(best_render, in_window)
         )
-    return RefineResult(best_pose, losses, step, overlap, start_overlap, best_stretch)
+    return RefineResult(best_pose, losses, step, overlap, start_overlap, best_stretch, best_motion)
 
 
 def stretched_shape(pose: Similarity, mesh, stretch: torch.Tensor):

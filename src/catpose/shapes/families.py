@@ -10,13 +10,16 @@ camera's grip on +x; the camera's lens and the laptop's screen face +z.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import Literal
 
 import numpy as np
 
 __all__ = [
     "FAMILIES",
     "SPLITS",
+    "MovablePart",
     "BottleParams",
     "BowlParams",
     "CanParams",
@@ -26,6 +29,46 @@ __all__ = [
 ]
 
 SECTIONS = 48  # around the axis of revolved shapes
+
+
+@dataclass(frozen=True)
+class MovablePart:
+    """The part of a family's shape that one parameter moves rigidly or stretches, in
+    the family's own coordinates (before NOCS normalisation), about its mean shape.
+
+    Attributes:
+        parameter: The family parameter the motion follows.
+        kind: ``"turn"``: the part turns about the line through ``origin`` along
+            ``axis`` (the value is the angle, radians, right-handed about ``axis``);
+            ``"extend"``: the part stretches along ``axis`` away from the plane through
+            ``origin`` normal to it (the value is the factor).
+        origin: ``(3,)`` a point of the hinge line or of the plane the part grows from.
+        axis: ``(3,)`` unit direction.
+        contains: ``(N, 3)`` points -> ``(N,)`` bool: which of the mean shape's points
+            belong to the part.
+        low, high: The motion's range that the parameter's range allows.
+        per_unit: The parameter's change per unit of the motion (degrees per radian for
+            a turn; the parameter's mean value for an extension, whose factor multiplies
+            it).
+        at_rest: The motion's value of the mean shape (0 for a turn, 1 for an extension).
+    """
+
+    parameter: str
+    kind: Literal["turn", "extend"]
+    origin: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    contains: Callable[[np.ndarray], np.ndarray]
+    low: float
+    high: float
+    per_unit: float
+    at_rest: float
+
+    def parameter_value(self, mean: float, motion: float) -> float:
+        """The family parameter of the shape moved by ``motion`` from the mean shape
+        (whose parameter is ``mean``)."""
+        if self.kind == "turn":
+            return mean + self.per_unit * motion
+        return self.per_unit * motion
 
 
 def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -79,6 +122,18 @@ class _Params:
             return (getattr(self, name) - lo) / (hi - lo) if hi > lo else 0.5
 
         return "test" if unit(first) > 0.5 and unit(second) < 0.5 else "train"
+
+    def movable_part(self) -> MovablePart | None:
+        """The part of this shape that one parameter moves (None: the family has none).
+
+        Only meaningful for the mean shape (the template): the part is found by position.
+        """
+        return None
+
+    def parts_bounds(self) -> np.ndarray:
+        """``(2, 3)`` the bounding box of the built shape (the union's box is its
+        parts' box), without building it."""
+        return np.asarray(self.build().bounds, dtype=np.float64)
 
     @classmethod
     def mean(cls):
@@ -399,7 +454,7 @@ class LaptopParams(_Params):
             "lid_angle_deg": (70.0, 150.0),
         }
 
-    def build(self):
+    def _parts(self):
         import trimesh
 
         w, d, t = 1.0, self.depth, self.thickness
@@ -413,10 +468,48 @@ class LaptopParams(_Params):
         )
         lid.apply_transform(trimesh.transformations.rotation_matrix(math.pi, [0, 1, 0]))
         lid.apply_translation([0.0, t, -d / 2])
-        hinge = trimesh.creation.cylinder(radius=max(t, tl) * 0.6, height=w * 0.98, sections=16)
+        hinge = trimesh.creation.cylinder(radius=self._hinge_radius(), height=w * 0.98, sections=16)
         hinge.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [0, 1, 0]))
         hinge.apply_translation([0.0, t, -d / 2])
-        return _union([base, lid, hinge])
+        return [base, lid, hinge]
+
+    def _hinge_radius(self) -> float:
+        return max(self.thickness, max(self.thickness * self.lid_ratio, 0.008)) * 0.6
+
+    def build(self):
+        return _union(self._parts())
+
+    def parts_bounds(self) -> np.ndarray:
+        return _bounds_of(self._parts())
+
+    def movable_part(self) -> MovablePart:
+        """The lid: every point outside the base and farther from the hinge's axis than
+        the hinge's radius. It turns about the hinge's axis; opening it by ``a`` radians
+        raises ``lid_angle_deg`` by ``degrees(a)`` (the lid's direction from the hinge is
+        ``(0, sin angle, cos angle)``, so the opening turn is about -x)."""
+        d, t = self.depth, self.thickness
+        origin = np.array([0.0, t, -d / 2])
+        radius = self._hinge_radius()
+        tolerance = 1e-4
+
+        def contains(points: np.ndarray) -> np.ndarray:
+            points = np.asarray(points, dtype=np.float64)
+            in_base = (points[:, 1] <= t + tolerance) & (np.abs(points[:, 2]) <= d / 2 + tolerance)
+            from_axis = np.linalg.norm(points[:, 1:] - origin[1:], axis=1)
+            return ~in_base & (from_axis > radius * (1 + 1e-3))
+
+        lo, hi = self.ranges()["lid_angle_deg"]
+        return MovablePart(
+            "lid_angle_deg",
+            "turn",
+            tuple(origin),
+            (-1.0, 0.0, 0.0),
+            contains,
+            math.radians(lo - self.lid_angle_deg),
+            math.radians(hi - self.lid_angle_deg),
+            math.degrees(1.0),
+            0.0,
+        )
 
 
 @dataclass(frozen=True)
@@ -448,11 +541,14 @@ class CameraParams(_Params):
             "hump": (0.0, 0.24),
         }
 
-    def build(self):
+    def _lens_radius(self) -> float:
+        return min(self.lens_radius, 0.45 * self.body_height)
+
+    def _parts(self):
         import trimesh
 
         w, h, d = 1.0, self.body_height, self.body_depth
-        radius = min(self.lens_radius, 0.45 * h)
+        radius = self._lens_radius()
         parts = [_box([w, h, d], [0.0, 0.0, 0.0])]
         lens = trimesh.creation.cylinder(
             radius=radius, height=self.lens_length + d / 2, sections=32
@@ -466,7 +562,45 @@ class CameraParams(_Params):
             parts.append(
                 _box([0.3 * w, self.hump * h * 2, 0.6 * d], [self.lens_offset * w, 0.5 * h, 0.0])
             )
-        return _union(parts)
+        return parts
+
+    def build(self):
+        return _union(self._parts())
+
+    def parts_bounds(self) -> np.ndarray:
+        return _bounds_of(self._parts())
+
+    def movable_part(self) -> MovablePart:
+        """The lens in front of the body (``z > depth / 2``, within the lens's radius of
+        its axis). It extends along +z away from the body's front face; a factor ``k``
+        makes ``lens_length`` ``k`` times the mean's."""
+        w, h, d = 1.0, self.body_height, self.body_depth
+        radius, tolerance = self._lens_radius(), 1e-4
+        centre = np.array([self.lens_offset * w, -0.05 * h])
+
+        def contains(points: np.ndarray) -> np.ndarray:
+            points = np.asarray(points, dtype=np.float64)
+            off_axis = np.linalg.norm(points[:, :2] - centre, axis=1)
+            return (points[:, 2] > d / 2 + tolerance) & (off_axis <= radius * (1 + 1e-3))
+
+        lo, hi = self.ranges()["lens_length"]
+        return MovablePart(
+            "lens_length",
+            "extend",
+            (0.0, 0.0, d / 2),
+            (0.0, 0.0, 1.0),
+            contains,
+            lo / self.lens_length,
+            hi / self.lens_length,
+            self.lens_length,
+            1.0,
+        )
+
+
+def _bounds_of(meshes) -> np.ndarray:
+    """``(2, 3)`` bounding box of the union of ``meshes`` (that of their vertices)."""
+    vertices = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
+    return np.stack([vertices.min(0), vertices.max(0)])
 
 
 FAMILIES = {
