@@ -93,13 +93,20 @@ refinement takes about 12 % longer with the stretch (more steps before it stops)
 PARTS = ("laptop",)
 """The categories whose template's movable part (:func:`catpose.shapes.parts.template_part`)
 render-and-compare fits in :class:`catpose.pipeline.PoseEstimator`: the laptop's lid
-angle. Measured on the tabletop-spec development set (93 instances, 20 laptops; demo
-model): laptops' shape CD (x1e-3) 3.16 -> 1.70, 5 deg / 5 cm 40.8 -> 56.5, 10 deg / 5 cm
-53.4 -> 67.4, IoU75 30.6 -> 46.8 (mAP %); fitted lid angles within 2 deg of the truth for
-most laptops. The camera's lens length is not fitted: on the same set its fits missed the
-truth by 0.23 of the body's width on average (the range is 0.9) and its CD rose
-6.19 -> 7.44; starting the part from the best of five values over its range instead of
-the rest made the laptops' fits worse (mean angle error 7.7 -> 10.1 deg)."""
+angle. Measured with the demo model on the development sets of :data:`STRETCH`, laptops
+only, without -> with the lid (mAP %): IoU75 46.2 -> 78.1 and 30.6 -> 46.8, 5 deg / 5 cm
+84.0 -> 90.0 and 40.8 -> 56.5, shape Chamfer distance (x1e-3) 2.25 -> 1.14 and
+3.16 -> 1.70; most fitted angles within 2 deg of the truth. It costs Adam steps: a
+laptop's refinement took 21 -> 26 steps on the second set, 14 -> 31 on the demo's test
+scenes, each about 2 ms longer (the BVH is rebuilt every step). Not adopted: a lid step
+of 0.04 rad (the second set's laptops at 10 deg / 5 cm 67.4 -> 62.0, the first's IoU75
+78.1 -> 73.5); starting the lid from the best of five angles over its range by the
+objective at the starting pose (mean angle error 7.7 -> 10.1 deg), or of 17 by the
+observed points' one-sided Chamfer distance to the moved mesh (10 deg / 5 cm 67.4 ->
+60.3 on the second set); the camera's lens length (with the camera's free stretch its
+fits missed by 0.23 of the body's width on average and its CD rose 6.19 -> 7.44; without
+the stretch and at a step of 0.05, CD 6.40 and 5 deg / 5 cm 74.1 -> 59.4: seen from the
+front a longer lens and a nearer camera render alike)."""
 
 
 class PixelLoss(NamedTuple):
