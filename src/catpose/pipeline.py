@@ -433,8 +433,8 @@ class PoseEstimator:
                         torch.ones(3) if refinement.stretch is None else refinement.stretch,
                     )
                 overlap = refinement.start_overlap
-                # (the unstretched mesh through the affine frame: the same surface, and the
-                # renderer keeps the BVH it holds)
+                # (the unstretched mesh through the affine frame: the same surface; unless
+                # a part moved, the renderer keeps the BVH it holds)
                 seen = self.visible_points(frame, moved, observed.double(), intrinsics)
                 polished = consistency(seen, observed.double(), float(refined.scale)).score
                 if polished >= score:  # keep the more render-consistent of the two

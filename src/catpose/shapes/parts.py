@@ -108,9 +108,9 @@ class TemplatePart:
 
 
 @cache
-def template_part(category: str) -> TemplatePart | None:
-    """The movable part of ``category``'s shipped template, or None (bottles, bowls,
-    cans and mugs have none).
+def template_part(category: str | int) -> TemplatePart | None:
+    """The movable part of the shipped template of ``category`` (a name or NOCS id), or
+    None (bottles, bowls, cans and mugs have none).
 
     Raises:
         InputError: ``category`` is unknown.
