@@ -212,8 +212,9 @@ def run(args: argparse.Namespace) -> int:
         if "error" in r:
             print(f"instance {r['instance_id']} ({r['category']}): no pose: {r['error']}")
             continue
+        parts = "".join(f", {name} {value:.1f}" for name, value in r.get("part", {}).items())
         print(
             f"instance {r['instance_id']} ({r['category']}): scale {r['scale']:.3f} m, "
-            f"size {np.round(r['size'], 3).tolist()} m, score {r['score']:.2f}"
+            f"size {np.round(r['size'], 3).tolist()} m{parts}, score {r['score']:.2f}"
         )
     return 0
