@@ -289,7 +289,7 @@ def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
     start ends on a plateau at 0.88 of the ratio in 40 steps), and the renormalised shape (:func:`stretched_shape`) is far closer to the
     true shape than the template is (Chamfer by trimesh sampling and scipy). Posing the
     renormalised shape by the returned pose puts it where the stretched pose put the
-    template. Without a stretch the result has none."""
+    template. Without a stretch (or a part) the result has none."""
     from catpose.geometry import Affine
     from catpose.refine import pixel_observation, stretched_shape
 
@@ -324,16 +324,7 @@ def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
     assert after < 0.2 * before, (before, after)
     rigid = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=2,
                                axis=up, pixels=pixel_observation(depth, mask))  # fmt: skip
-    assert rigid.stretch is None
-
-
-def test_refinement_refuses_an_unknown_stretch():
-    from catpose.errors import InputError
-
-    mesh = template("can")
-    truth, observed, _ = _case(mesh)
-    with pytest.raises(InputError, match="stretch must be one of"):
-        render_and_compare(truth, mesh, observed, _crops("mitsuba"), stretch="sideways")
+    assert rigid.stretch is None and rigid.part is None
 
 
 def test_refinement_fits_the_laptop_lids_opening_angle():
@@ -342,8 +333,7 @@ def test_refinement_fits_the_laptop_lids_opening_angle():
     trimesh ray casting at a known upright pose; render-and-compare from the true pose
     of the template fits the lid's turn: the fitted angle is within 3 deg of 128, the
     moved template (renormalised) is far closer to the true shape than the template
-    (Chamfer by trimesh sampling and scipy), and the pose stays within 2 deg / 5 mm.
-    Without ``part`` no motion is reported."""
+    (Chamfer by trimesh sampling and scipy), and the pose stays within 2 deg / 5 mm."""
     import dataclasses
 
     from catpose.geometry import backproject
@@ -354,11 +344,13 @@ def test_refinement_fits_the_laptop_lids_opening_angle():
 
     mesh, part = template("laptop"), template_part("laptop")
     truth, _, _ = _case(mesh)
-    opened = normalised_instance(dataclasses.replace(FAMILIES["laptop"].mean(), lid_angle_deg=128.0).build())[0]  # fmt: skip
-    # The true laptop placed where the template's pose puts the family's frame: same
-    # scale per family unit, same centre of the base's hinge (the bounding boxes differ).
-    low, high = (torch.tensor(b) for b in FAMILIES["laptop"].mean().parts_bounds())
-    family_low, family_high = (torch.tensor(b) for b in dataclasses.replace(FAMILIES["laptop"].mean(), lid_angle_deg=128.0).parts_bounds())  # fmt: skip
+    mean = FAMILIES["laptop"].mean()
+    opened_params = dataclasses.replace(mean, lid_angle_deg=128.0)
+    opened = normalised_instance(opened_params.build())[0]
+    # The true laptop placed where the template's pose puts the family's coordinates
+    # (the two bounding boxes, and so the two NOCS frames, differ).
+    low, high = (torch.tensor(b) for b in mean.parts_bounds())
+    family_low, family_high = (torch.tensor(b) for b in opened_params.parts_bounds())
     size = (family_high - family_low).norm() / (high - low).norm()
     shift = ((family_high + family_low) / 2 - (high + low) / 2) / (high - low).norm()
     in_template_frame = opened.vertices.double() * size + shift
@@ -379,16 +371,22 @@ def test_refinement_fits_the_laptop_lids_opening_angle():
     before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), opened)
     after = _surface_chamfer(moved, opened)
     assert after < 0.2 * before, (before, after)
-    rigid = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=2,
-                               axis=up, pixels=pixel_observation(depth, mask))  # fmt: skip
-    assert rigid.part is None
 
 
-def test_refinement_refuses_a_part_of_another_topology():
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"stretch": "sideways"}, "stretch must be one of"),
+        ({"part": "laptop"}, "laptop part: vertices must be"),
+    ],  # fmt: skip
+)
+def test_refinement_refuses_an_unknown_stretch_or_a_part_of_another_topology(options, message):
     from catpose.errors import InputError
     from catpose.shapes.parts import template_part
 
+    if "part" in options:
+        options = {"part": template_part(options["part"])}
     mesh = template("can")
     truth, observed, _ = _case(mesh)
-    with pytest.raises(InputError, match="laptop part: vertices must be"):
-        render_and_compare(truth, mesh, observed, _crops("mitsuba"), part=template_part("laptop"))
+    with pytest.raises(InputError, match=message):
+        render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)
