@@ -196,9 +196,9 @@ class PoseEstimator:
             axes for the categories of :data:`catpose.refine.STRETCH` (the reported mesh
             and size are the stretched ones); False refines the pose only.
         parts: With ``refine="rc"``, also fit the motion of the template's movable part
-            for the categories of :data:`catpose.refine.PARTS` (the laptop's lid angle:
-            :func:`catpose.shapes.parts.template_part`); the reported mesh is the moved
-            one and :attr:`PoseResult.part` its parameter.
+            for the categories of :data:`catpose.refine.PARTS` (the laptop's lid angle,
+            the bottle's body height: :func:`catpose.shapes.parts.template_part`); the
+            reported mesh is the moved one and :attr:`PoseResult.part` its parameter.
 
     Raises:
         ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.

@@ -2,7 +2,7 @@
 
 import argparse
 
-from catpose.cli.estimate import REFINE_CHOICES, add_parser
+from catpose.cli.estimate import REFINE_CHOICES, _part_value, add_parser
 from catpose.pipeline import REFINEMENTS
 
 
@@ -22,3 +22,9 @@ def test_the_default_refinement_is_the_estimators():
     add_parser(verbs)
     action = next(a for a in verbs.choices["estimate"]._actions if a.dest == "refine")
     assert action.default == DEFAULT_REFINEMENT
+
+
+def test_a_fitted_part_prints_in_its_own_units():
+    """A lid angle (degrees) to 0.1, a bottle's body height (a fraction) to 0.001."""
+    assert _part_value(114.73) == "114.7"
+    assert _part_value(0.55149) == "0.551"

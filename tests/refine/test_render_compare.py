@@ -327,13 +327,19 @@ def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
     assert rigid.stretch is None and rigid.part is None
 
 
-def test_refinement_fits_the_laptop_lids_opening_angle():
-    """A laptop of the family's mean shape but with its lid opened to 128 deg (the
-    template's: 110), built by the family's own boolean construction and observed by
-    trimesh ray casting at a known upright pose; render-and-compare from the true pose
-    of the template fits the lid's turn: the fitted angle is within 3 deg of 128, the
-    moved template (renormalised) is far closer to the true shape than the template
-    (Chamfer by trimesh sampling and scipy), and the pose stays within 2 deg / 5 mm."""
+@pytest.mark.parametrize(
+    "category, parameter, value, tolerance",
+    [("laptop", "lid_angle_deg", 128.0, 3.0), ("bottle", "body_height", 0.62, 0.02)],
+)
+def test_refinement_fits_the_templates_movable_part(category, parameter, value, tolerance):
+    """A shape of the family's mean but with one part moved (a laptop's lid opened to 128
+    deg, the template's: 110; a bottle's shoulder raised to a body height of 0.62, the
+    template's: 0.49), built by the family's own construction and observed by trimesh
+    ray casting at a known upright pose; render-and-compare from the true pose of the
+    template fits the part's motion: the fitted parameter is within ``tolerance`` of the
+    truth, the moved template (renormalised) is far closer to the true shape than the
+    template (Chamfer by trimesh sampling and scipy, below 0.2 of the template's), and
+    the pose stays within 2 deg / 5 mm (a bottle's: its axis within 2 deg)."""
     import dataclasses
 
     from catpose.geometry import backproject
@@ -342,19 +348,19 @@ def test_refinement_fits_the_laptop_lids_opening_angle():
     from catpose.shapes.families import FAMILIES
     from catpose.shapes.parts import template_part
 
-    mesh, part = template("laptop"), template_part("laptop")
+    mesh, part = template(category), template_part(category)
     truth, _, _ = _case(mesh)
-    mean = FAMILIES["laptop"].mean()
-    opened_params = dataclasses.replace(mean, lid_angle_deg=128.0)
-    opened = normalised_instance(opened_params.build())[0]
-    # The true laptop placed where the template's pose puts the family's coordinates
-    # (the two bounding boxes, and so the two NOCS frames, differ).
+    mean = FAMILIES[category].mean()
+    moved_params = dataclasses.replace(mean, **{parameter: value})
+    instance = normalised_instance(moved_params.build())[0]
+    # The true shape placed where the template's pose puts the family's coordinates
+    # (the two bounding boxes, and so the two NOCS frames, may differ).
     low, high = (torch.tensor(b) for b in mean.parts_bounds())
-    family_low, family_high = (torch.tensor(b) for b in opened_params.parts_bounds())
+    family_low, family_high = (torch.tensor(b) for b in moved_params.parts_bounds())
     size = (family_high - family_low).norm() / (high - low).norm()
     shift = ((family_high + family_low) / 2 - (high + low) / 2) / (high - low).norm()
-    in_template_frame = opened.vertices.double() * size + shift
-    depth, owner = _ray_cast_scene([(truth.apply(in_template_frame), opened.faces)])
+    in_template_frame = instance.vertices.double() * size + shift
+    depth, owner = _ray_cast_scene([(truth.apply(in_template_frame), instance.faces)])
     mask = owner == 0
     observed = backproject(depth, INTRINSICS, mask)
     up = truth.rotation[:, 1]
@@ -362,14 +368,18 @@ def test_refinement_fits_the_laptop_lids_opening_angle():
                                 patience=10, axis=up, pixels=pixel_observation(depth, mask),
                                 part=part)  # fmt: skip
     assert result.part is not None
-    assert abs(part.parameter_value(result.part) - 128.0) < 3.0, part.parameter_value(result.part)
+    fitted = part.parameter_value(result.part)
+    assert abs(fitted - value) < tolerance, fitted
     relative = (result.similarity.rotation.T @ truth.rotation).numpy()
     rotation_error = np.degrees(Rotation.from_matrix(relative).magnitude())
+    if category == "bottle":  # symmetric about its +y: only that axis's direction counts
+        cosine = float(result.similarity.rotation[:, 1] @ truth.rotation[:, 1])
+        rotation_error = np.degrees(np.arccos(min(cosine, 1.0)))
     translation_error = float((result.similarity.translation - truth.translation).norm())
     assert rotation_error < 2.0 and translation_error < 0.005, (rotation_error, translation_error)
     moved = TriangleMesh(_normalised(part.move(mesh.vertices.double(), result.part)), mesh.faces)
-    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), opened)
-    after = _surface_chamfer(moved, opened)
+    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), instance)
+    after = _surface_chamfer(moved, instance)
     assert after < 0.2 * before, (before, after)
 
 

@@ -34,21 +34,25 @@ def _built(category: str, **params) -> trimesh.Trimesh:
 
 
 @pytest.mark.parametrize(
-    "category, parameter, value, motion",
+    "category, parameter, value, motion, closer",
     [
-        ("laptop", "lid_angle_deg", 70.0, np.radians(70.0 - 110.0)),
-        ("laptop", "lid_angle_deg", 128.0, np.radians(128.0 - 110.0)),
-        ("laptop", "lid_angle_deg", 150.0, np.radians(150.0 - 110.0)),
-        ("camera", "lens_length", 0.05, 0.05 / 0.5),
-        ("camera", "lens_length", 0.95, 0.95 / 0.5),
+        ("laptop", "lid_angle_deg", 70.0, np.radians(70.0 - 110.0), 0.05),
+        ("laptop", "lid_angle_deg", 128.0, np.radians(128.0 - 110.0), 0.05),
+        ("laptop", "lid_angle_deg", 150.0, np.radians(150.0 - 110.0), 0.05),
+        ("camera", "lens_length", 0.05, 0.05 / 0.5, 0.05),
+        ("camera", "lens_length", 0.95, 0.95 / 0.5, 0.05),
+        # the bottle's change is smaller: the template is nearer, the noise floor the same
+        ("bottle", "body_height", 0.30, 0.30 - 0.49, 0.1),
+        ("bottle", "body_height", 0.68, 0.68 - 0.49, 0.1),
     ],
 )
 def test_moving_the_templates_part_builds_the_familys_shape_at_that_parameter(
-    category, parameter, value, motion
+    category, parameter, value, motion, closer
 ):
     """The template with its part moved (and renormalised) is the family's shape built
     with that parameter (the rest at the mean) up to sampling noise: far closer to it than
-    the template, and about as close as the template is to the mean built again."""
+    the template (``closer`` times its distance), and about as close as the template is
+    to the mean built again."""
     part = template_part(category)
     tpl = template(category)
     moved = part.move(tpl.vertices.double(), motion).numpy()
@@ -57,12 +61,12 @@ def test_moving_the_templates_part_builds_the_familys_shape_at_that_parameter(
     template_mesh = trimesh.Trimesh(tpl.vertices.double().numpy(), faces, process=False)
     moved_mesh = trimesh.Trimesh(_in_nocs(moved), faces, process=False)
     noise = _chamfer(template_mesh, _built(category))
-    assert _chamfer(moved_mesh, truth) < 0.05 * _chamfer(template_mesh, truth)
+    assert _chamfer(moved_mesh, truth) < closer * _chamfer(template_mesh, truth)
     assert _chamfer(moved_mesh, truth) < 2.0 * noise
     assert abs(part.parameter_value(motion) - value) < 1e-9
 
 
-@pytest.mark.parametrize("category", ["laptop", "camera"])
+@pytest.mark.parametrize("category", ["laptop", "camera", "bottle"])
 def test_the_part_moves_differentiably_and_not_at_rest(category):
     """At rest the mesh is unchanged; the derivative in the motion matches central finite
     differences (float64 gradcheck); the vertices off the part never move."""
@@ -76,11 +80,35 @@ def test_the_part_moves_differentiably_and_not_at_rest(category):
     assert float((moved[part.mask] - vertices[part.mask]).norm(dim=1).min()) > 0
 
 
-def test_only_the_laptop_and_the_camera_have_a_movable_part():
-    assert {c for c in CATEGORIES if template_part(c) is not None} == {"laptop", "camera"}
+def test_only_the_laptop_the_camera_and_the_bottle_have_a_movable_part():
+    have = {c for c in CATEGORIES if template_part(c) is not None}
+    assert have == {"laptop", "camera", "bottle"}
     assert torch.equal(template_part(5).mask, template_part("laptop").mask)  # NOCS ids too
 
 
 def test_a_part_refuses_a_mesh_of_another_topology():
     with pytest.raises(InputError, match=r"laptop part: vertices must be \(608, 3\)"):
         template_part("laptop").move(template("can").vertices.double(), 0.1)
+
+
+def test_the_bottles_slide_keeps_the_base_and_the_top_and_maps_heights_piecewise_linearly():
+    """Hand-worked: the mean bottle's shoulder spans heights 0.49-0.64 of the family's
+    unit height and its neck ends at 0.975. Sliding by 0.1 moves a point at height ``y``
+    up by ``0.1 y / 0.49`` below the shoulder, by 0.1 on it and by
+    ``0.1 (0.975 - y) / 0.335`` on the neck, nothing elsewhere; x and z never move."""
+    part = template_part("bottle")
+    vertices = template("bottle").vertices.double()
+    height = ((vertices[:, 1] - vertices[:, 1].min()) / part.unit).numpy()  # family units
+    moved = part.move(vertices, 0.1)
+    shift = ((moved[:, 1] - vertices[:, 1]) / part.unit).numpy()
+    expected = np.where(
+        height <= 0.49,
+        0.1 * height / 0.49,
+        np.where(height <= 0.64, 0.1, np.clip(0.1 * (0.975 - height) / 0.335, 0.0, None)),
+    )
+    np.testing.assert_allclose(shift, expected, atol=1e-6)
+    torch.testing.assert_close(moved[:, [0, 2]], vertices[:, [0, 2]], rtol=0, atol=0)
+    assert part.parameter_value(0.1) == pytest.approx(0.59)
+    # the family's whole range (at its top the neck is still 0.145 long)
+    assert part.low == pytest.approx(0.30 - 0.49)
+    assert part.high == pytest.approx(0.68 - 0.49)

@@ -68,8 +68,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "(the default, the best measured: select's pick refined through the model's "
         "differentiable renderer on a per-pixel depth and silhouette comparison that skips "
         "occluded pixels, fitting the shape's stretch along its axes for bottles, bowls, cans "
-        "and cameras and the laptop's lid angle too (reported as part: lid_angle_deg); about "
-        "2x select's time)",
+        "and cameras, the laptop's lid angle and the bottle's body height too (reported as "
+        "part: lid_angle_deg, body_height as a fraction of the bottle's height); about 2x "
+        "select's time)",
     )
     parser.add_argument(
         "--no-stretch", action="store_true",
@@ -77,7 +78,8 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--no-parts", action="store_true",
-        help="with --refine rc, do not fit the laptop's lid angle (keep the deformed template's)",
+        help="with --refine rc, do not fit the laptop's lid angle or the bottle's body height "
+        "(keep the deformed template's)",
     )  # fmt: skip
     parser.add_argument(
         "--no-support", action="store_true",
@@ -101,6 +103,12 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "instance's rendered mesh (tint and contour), its box, category and score",
     )
     parser.set_defaults(run=run)
+
+
+def _part_value(value: float) -> str:
+    """A fitted part's parameter for the summary line: an angle in degrees to 0.1, a
+    fraction (a bottle's body height) to 0.001."""
+    return f"{value:.1f}" if abs(value) >= 10 else f"{value:.3f}"
 
 
 def _assignment(args: argparse.Namespace, ids: list[int]):
@@ -212,7 +220,9 @@ def run(args: argparse.Namespace) -> int:
         if "error" in r:
             print(f"instance {r['instance_id']} ({r['category']}): no pose: {r['error']}")
             continue
-        parts = "".join(f", {name} {value:.1f}" for name, value in r.get("part", {}).items())
+        parts = "".join(
+            f", {name} {_part_value(value)}" for name, value in r.get("part", {}).items()
+        )
         print(
             f"instance {r['instance_id']} ({r['category']}): scale {r['scale']:.3f} m, "
             f"size {np.round(r['size'], 3).tolist()} m{parts}, score {r['score']:.2f}"

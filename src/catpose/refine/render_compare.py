@@ -24,7 +24,7 @@ and a similarity. :data:`STRETCH` says which categories it is used for by
 :class:`catpose.pipeline.PoseEstimator`.
 
 With ``part`` (a template's movable part, :func:`catpose.shapes.parts.template_part`: the
-laptop's lid, the camera's lens) the part's motion is fitted as well: the mesh's vertices
+laptop's lid, the camera's lens, the bottle's shoulder) the part's motion is fitted as well: the mesh's vertices
 move every step, so the renderer rebuilds its BVH each step (about 2 ms for these
 meshes).
 """
@@ -90,10 +90,18 @@ stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 c
 refinement takes about 12 % longer with the stretch (more steps before it stops)."""
 
 
-PARTS = ("laptop",)
+PARTS = ("laptop", "bottle")
 """The categories whose template's movable part (:func:`catpose.shapes.parts.template_part`)
 render-and-compare fits in :class:`catpose.pipeline.PoseEstimator`: the laptop's lid
-angle. Measured with the demo model on the development sets of :data:`STRETCH`, laptops
+angle and the bottle's body height (its shoulder sliding up the axis; with the bottle's
+radial stretch). The bottle's, measured on the same two sets re-drawn on 2026-12-18 with
+that day's demo model, bottles only, without -> with it: shape Chamfer distance (x1e-3)
+1.95 -> 1.80 and 3.21 -> 2.69 (template 2.02 and 3.35), IoU75 65.7 -> 70.1 and
+22.2 -> 41.4, 5 deg / 5 cm 96.0 -> 100.0 and 72.8 -> 74.3; all categories' IoU75 62.0 ->
+62.7 and 45.6 -> 48.8, nothing lower; its step 0.01 or 0.04 (of the bottle's height)
+instead of 0.02 did less (CD 1.87 / 1.71 and 2.83 / 2.82, IoU75 70.1 / 63.1 and 41.4 /
+38.5); without the radial stretch it did nothing (CD 2.04 and 3.58). The laptop's lid,
+measured with the demo model on the development sets of :data:`STRETCH`, laptops
 only, without -> with the lid (mAP %): IoU75 46.2 -> 78.1 and 30.6 -> 46.8, 5 deg / 5 cm
 84.0 -> 90.0 and 40.8 -> 56.5, shape Chamfer distance (x1e-3) 2.25 -> 1.14 and
 3.16 -> 1.70; most fitted angles within 2 deg of the truth. It costs Adam steps: a

@@ -41,7 +41,12 @@ class MovablePart:
         kind: ``"turn"``: the part turns about the line through ``origin`` along
             ``axis`` (the value is the angle, radians, right-handed about ``axis``);
             ``"extend"``: the part stretches along ``axis`` away from the plane through
-            ``origin`` normal to it (the value is the factor).
+            ``origin`` normal to it (the value is the factor); ``"slide"``: the part
+            between the heights ``stops[0]`` and ``stops[1]`` above the plane through
+            ``origin`` (along ``axis``) slides along ``axis`` by the value (a length),
+            the shape below it stretching from the plane and the shape between it and
+            ``stops[2]`` compressing up to there (a piecewise-linear map of the height;
+            nothing above ``stops[2]`` moves).
         origin: ``(3,)`` a point of the hinge line or of the plane the part grows from.
         axis: ``(3,)`` unit direction.
         contains: ``(N, 3)`` points -> ``(N,)`` bool: which of the mean shape's points
@@ -49,12 +54,15 @@ class MovablePart:
         low, high: The motion's range that the parameter's range allows.
         per_unit: The parameter's change per unit of the motion (degrees per radian for
             a turn; the parameter's mean value for an extension, whose factor multiplies
-            it).
-        at_rest: The motion's value of the mean shape (0 for a turn, 1 for an extension).
+            it; 1 for a slide, whose length adds to it).
+        at_rest: The motion's value of the mean shape (0 for a turn or a slide, 1 for an
+            extension).
+        stops: A slide's three heights above ``origin`` along ``axis``: where the part
+            starts, where it ends, and the fixed top (empty for the other kinds).
     """
 
     parameter: str
-    kind: Literal["turn", "extend"]
+    kind: Literal["turn", "extend", "slide"]
     origin: tuple[float, float, float]
     axis: tuple[float, float, float]
     contains: Callable[[np.ndarray], np.ndarray]
@@ -62,11 +70,12 @@ class MovablePart:
     high: float
     per_unit: float
     at_rest: float
+    stops: tuple[float, ...] = ()
 
     def parameter_value(self, mean: float, motion: float) -> float:
         """The family parameter of the shape moved by ``motion`` from the mean shape
         (whose parameter is ``mean``)."""
-        if self.kind == "turn":
+        if self.kind in ("turn", "slide"):
             return mean + self.per_unit * motion
         return self.per_unit * motion
 
@@ -262,11 +271,14 @@ class BottleParams(_Params):
             "cap": (0.0, 0.11),
         }
 
+    def _neck_top(self) -> float:
+        return max(1.0 - max(self.cap - 0.03, 0.0), self.body_height + self.shoulder_height + 0.05)
+
     def build(self):
         r, hb, hs = self.body_radius, self.body_height, self.shoulder_height
         rn = max(self.neck_ratio * r, 0.03)
         cap = max(self.cap - 0.03, 0.0)
-        neck_top = max(1.0 - cap, hb + hs + 0.05)
+        neck_top = self._neck_top()
         ts = np.linspace(0.0, 1.0, 9)
         body = [(r * (1 - self.waist * math.sin(math.pi * t) ** 2), hb * t) for t in ts[1:-1]]
         p = self.shoulder_shape
@@ -279,6 +291,35 @@ class BottleParams(_Params):
         else:
             profile += [(rn * 1.12, neck_top), (rn * 1.12, neck_top + 0.02), (0.0, neck_top + 0.02)]
         return _revolve(profile)
+
+    def movable_part(self) -> MovablePart:
+        """The shoulder, sliding up the bottle with ``body_height``: the body below it
+        stretches from the base, the neck above it shortens up to the neck's top (the
+        cap and the bottom stay). Raising ``body_height`` by ``h`` slides the shoulder up
+        by ``h``, which is what the profile does: the body's points keep their fraction
+        of its height, the neck's their fraction of its length. Inside the range, the
+        neck keeps at least 0.05 of length while the neck's top stays where it is."""
+        hb, hs, top = self.body_height, self.shoulder_height, self._neck_top()
+        tolerance = 1e-4
+
+        def contains(points: np.ndarray) -> np.ndarray:
+            height = np.asarray(points, dtype=np.float64)[:, 1]
+            return (height > tolerance) & (height < top - tolerance)
+
+        lo, hi = self.ranges()["body_height"]
+        high = min(hi, top - 0.05 - hs)  # the neck keeps some length
+        return MovablePart(
+            "body_height",
+            "slide",
+            (0.0, 0.0, 0.0),
+            (0.0, 1.0, 0.0),
+            contains,
+            lo - hb,
+            high - hb,
+            1.0,
+            0.0,
+            (hb, hb + hs, top),
+        )
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,13 @@
-"""Movable parts of the category templates: the laptop's lid, the camera's lens.
+"""Movable parts of the category templates: the laptop's lid, the camera's lens, the
+bottle's shoulder.
 
 Some shape parameters move one part of the shape and leave the rest: the lid opening
-angle turns a laptop's lid about its hinge, and the lens length pushes a camera's lens
-forward. On the demo's held-out test shapes these two explain most of the template's
-error: the mean laptop with the instance's own lid angle is at 0.07 of the template's
-Chamfer distance, the mean camera with its own lens length at 0.41.
+angle turns a laptop's lid about its hinge, the lens length pushes a camera's lens
+forward, and the body height slides a bottle's shoulder up its axis (the body below
+stretching, the neck above shortening). On the demo's held-out test shapes these explain
+much of the template's error: the mean laptop with the instance's own lid angle is at
+0.07 of the template's Chamfer distance, the mean camera with its own lens length at
+0.41, the mean bottle with its own body height at 0.56.
 
 :func:`template_part` finds the part on the shipped template (by position, from the
 family's mean parameters: :meth:`catpose.shapes.families.LaptopParams.movable_part`) and
@@ -38,9 +41,11 @@ class TemplatePart:
         motion: The family's description (its own coordinates; kind, parameter, range).
         mask: ``(V,)`` bool, the template's vertices on the part.
         origin: ``(3,)`` float64, a point of the hinge line (``turn``) or of the plane the
-            part extends from (``extend``), NOCS frame.
+            part extends (``extend``) or slides (``slide``) from, NOCS frame.
         axis: ``(3,)`` float64 unit direction.
         mean: The family parameter's value of the template (the mean shape).
+        unit: NOCS length of one unit of the family's own coordinates (a slide's value
+            and :attr:`motion`'s ``stops`` are in the latter).
     """
 
     category: str
@@ -49,6 +54,7 @@ class TemplatePart:
     origin: torch.Tensor
     axis: torch.Tensor
     mean: float
+    unit: float
 
     @property
     def kind(self) -> str:
@@ -72,7 +78,8 @@ class TemplatePart:
         Args:
             vertices: ``(V, 3)`` vertices with the template's order (NOCS frame).
             value: The motion, a scalar: radians about :attr:`axis` for a turn, the
-                factor for an extension (:attr:`at_rest` leaves the mesh as it is).
+                factor for an extension, the length (the family's units) for a slide
+                (:attr:`at_rest` leaves the mesh as it is).
 
         Returns:
             ``(V, 3)`` the moved vertices (the others unchanged).
@@ -96,9 +103,14 @@ class TemplatePart:
                 + (1 - torch.cos(value)) * (cross @ cross)
             )
             moved = relative @ rotation.T + origin
-        else:
+        elif self.kind == "extend":
             along = relative @ axis
             moved = vertices + ((value - 1) * along)[:, None] * axis
+        else:  # slide: the height's piecewise-linear map, ramping up, flat, ramping down
+            start, end, top = (stop * self.unit for stop in self.motion.stops)
+            along = relative @ axis
+            share = torch.minimum(along / start, (top - along) / (top - end)).clamp(0.0, 1.0)
+            moved = vertices + (value * self.unit * share)[:, None] * axis
         return torch.where(self.mask[:, None], moved, vertices)
 
     def parameter_value(self, value: float) -> float:
@@ -110,7 +122,7 @@ class TemplatePart:
 @cache
 def template_part(category: str | int) -> TemplatePart | None:
     """The movable part of the shipped template of ``category`` (a name or NOCS id), or
-    None (bottles, bowls, cans and mugs have none).
+    None (bowls, cans and mugs have none).
 
     Raises:
         InputError: ``category`` is unknown.
@@ -129,5 +141,11 @@ def template_part(category: str | int) -> TemplatePart | None:
     origin = torch.from_numpy((np.asarray(motion.origin) - centre) / diagonal)
     axis = torch.tensor(motion.axis, dtype=torch.float64)
     return TemplatePart(
-        name, motion, mask, origin, axis / axis.norm(), float(getattr(mean, motion.parameter))
+        name,
+        motion,
+        mask,
+        origin,
+        axis / axis.norm(),
+        float(getattr(mean, motion.parameter)),
+        1.0 / diagonal,
     )
