@@ -214,3 +214,55 @@ def test_rc_fits_a_laptops_lid_and_reports_its_angle(stage_and_crops):
     assert result.to_dict()["part"] == {"lid_angle_deg": result.part[1]}
     rigid = make("rc", parts=False).estimate_points(*args, seed=0, pixels=pixels)
     assert rigid.part is None and "part" not in rigid.to_dict()
+
+
+def test_rc_fits_a_bottles_body_height_and_reports_it(stage_and_crops):
+    """A bottle with a body height of 0.62 (the family's own construction; the template's
+    0.49), ray cast by trimesh at an upright pose: ``rc`` reports a body height within the
+    family's range, and its mesh is ``select``'s deformed template with the shoulder slid
+    by that height's difference to the template's, then stretched radially (x and z by one
+    factor, y by another: each axis of the reported mesh is an exact affine function of
+    the slid mesh's, found here by least squares) and renormalised (bounding box centred,
+    unit diagonal); ``parts=False`` reports none."""
+    import dataclasses
+
+    import numpy as np
+
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Intrinsics, Similarity, backproject
+    from catpose.refine import pixel_observation
+    from catpose.shapes import _normalised
+    from catpose.shapes.families import FAMILIES
+    from catpose.shapes.parts import template_part
+
+    stage, _ = stage_and_crops
+    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
+    bottle = _normalised(dataclasses.replace(FAMILIES["bottle"].mean(), body_height=0.62).build())[0]  # fmt: skip
+    truth = Similarity(torch.tensor(0.3, dtype=torch.float64), UPRIGHT.double(),
+                       torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+    depth, mask = _ray_cast(truth.apply(bottle.vertices.double()), bottle.faces, camera)
+    observed = backproject(depth, camera, mask)
+    pixels = pixel_observation(depth, mask)
+    make = lambda refine, **options: PoseEstimator(  # noqa: E731
+        stage.deform_net, stage.net.eval(), stage.config, refine, **options
+    )
+    args = (observed, camera, "bottle")
+    deformed = make("select").estimate_points(*args, seed=0, pixels=pixels).mesh.vertices.double()
+    result = make("rc").estimate_points(*args, seed=0, pixels=pixels)
+    assert result.part is not None and result.part[0] == "body_height"
+    assert 0.30 <= result.part[1] <= 0.68
+    slid = template_part("bottle").move(deformed, result.part[1] - 0.49).numpy()
+    reported = result.mesh.vertices.double().numpy()
+    gains = []
+    for axis in range(3):
+        design = np.stack([slid[:, axis], np.ones(len(slid))], axis=1)
+        (gain, offset), *_ = np.linalg.lstsq(design, reported[:, axis], rcond=None)
+        np.testing.assert_allclose(gain * slid[:, axis] + offset, reported[:, axis], atol=1e-6)
+        gains.append(gain)
+    assert gains[0] == pytest.approx(gains[2], rel=1e-6)  # radial: x and z alike
+    low, high = reported.min(0), reported.max(0)
+    np.testing.assert_allclose((low + high) / 2, 0.0, atol=1e-6)
+    assert float(np.linalg.norm(high - low)) == pytest.approx(1.0, abs=1e-6)
+    assert result.to_dict()["part"] == {"body_height": result.part[1]}
+    rigid = make("rc", parts=False).estimate_points(*args, seed=0, pixels=pixels)
+    assert rigid.part is None and "part" not in rigid.to_dict()
