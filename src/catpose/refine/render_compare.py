@@ -96,11 +96,15 @@ render-and-compare fits in :class:`catpose.pipeline.PoseEstimator`: the laptop's
 angle and the bottle's body height (its shoulder sliding up the axis; with the bottle's
 radial stretch). The bottle's, measured on the same two sets re-drawn on 2026-12-18 with
 that day's demo model, bottles only, without -> with it: shape Chamfer distance (x1e-3)
-1.95 -> 1.80 and 3.21 -> 2.69 (template 2.02 and 3.35), IoU75 65.7 -> 70.1 and
-22.2 -> 41.4, 5 deg / 5 cm 96.0 -> 100.0 and 72.8 -> 74.3; all categories' IoU75 62.0 ->
-62.7 and 45.6 -> 48.8, nothing lower; its step 0.01 or 0.04 (of the bottle's height)
-instead of 0.02 did less (CD 1.87 / 1.71 and 2.83 / 2.82, IoU75 70.1 / 63.1 and 41.4 /
-38.5); without the radial stretch it did nothing (CD 2.04 and 3.58). The laptop's lid,
+1.95 -> 1.85 and 3.21 -> 2.69 (template 2.02 and 3.35), IoU75 65.7 -> 69.5 and
+22.2 -> 43.9, 5 deg / 5 cm 96.0 -> 100.0 and 72.8 -> 74.3; all categories' IoU75 62.0 ->
+62.6 and 45.6 -> 49.2, nothing lower. A prototype with the step 0.01 or 0.04 (of the
+bottle's height) instead of 0.02 did less (CD 1.87 / 1.71 against its 1.80 at 0.02, and
+2.83 / 2.82 against 2.69; IoU75 70.1 / 63.1 and 41.4 / 38.5 against 70.1 and 41.4);
+without the radial stretch it did nothing (CD 2.04 and 3.58). On the demo's test scenes
+the bottles' poses gained (5 deg / 5 cm 59.6 -> 69.9) but their CD rose (3.19 -> 3.70):
+three bottles posed at 0.64-0.78x their true scale fit the body height to an end of its
+range. The laptop's lid,
 measured with the demo model on the development sets of :data:`STRETCH`, laptops
 only, without -> with the lid (mAP %): IoU75 46.2 -> 78.1 and 30.6 -> 46.8, 5 deg / 5 cm
 84.0 -> 90.0 and 40.8 -> 56.5, shape Chamfer distance (x1e-3) 2.25 -> 1.14 and
