@@ -169,6 +169,27 @@ def _ray_cast(vertices: torch.Tensor, faces: torch.Tensor, camera):
     return depth, depth > 0
 
 
+def _select_rc_and_partless(stage, instance, truth, category: str):
+    """``instance`` (a normalised mesh) placed by ``truth`` and ray cast by trimesh into a
+    128x96 camera, then estimated from that observation: ``select``'s deformed mesh
+    vertices, ``rc``'s result and ``rc``'s with ``parts=False``."""
+    from catpose.geometry import Intrinsics, backproject
+    from catpose.refine import pixel_observation
+
+    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
+    depth, mask = _ray_cast(truth.apply(instance.vertices.double()), instance.faces, camera)
+    observed, pixels = backproject(depth, camera, mask), pixel_observation(depth, mask)
+
+    def estimate(refine, **options):
+        estimator = PoseEstimator(
+            stage.deform_net, stage.net.eval(), stage.config, refine, **options
+        )
+        return estimator.estimate_points(observed, camera, category, seed=0, pixels=pixels)
+
+    deformed = estimate("select").mesh.vertices.double()
+    return deformed, estimate("rc"), estimate("rc", parts=False)
+
+
 def test_rc_fits_a_laptops_lid_and_reports_its_angle(stage_and_crops):
     """A laptop with its lid at 135 deg (the family's own construction), ray cast by
     trimesh at an upright pose: ``rc`` reports the fitted lid angle within the family's
@@ -182,27 +203,17 @@ def test_rc_fits_a_laptops_lid_and_reports_its_angle(stage_and_crops):
     from scipy.spatial.transform import Rotation
 
     from catpose.eval.baselines import UPRIGHT
-    from catpose.geometry import Intrinsics, Similarity, backproject
-    from catpose.refine import pixel_observation
+    from catpose.geometry import Similarity
     from catpose.shapes import _normalised
     from catpose.shapes.families import FAMILIES
     from catpose.shapes.parts import template_part
 
     stage, _ = stage_and_crops
-    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
     laptop = _normalised(dataclasses.replace(FAMILIES["laptop"].mean(), lid_angle_deg=135.0).build())[0]  # fmt: skip
     rotation = UPRIGHT @ torch.tensor(Rotation.from_euler("y", 150, degrees=True).as_matrix())
     truth = Similarity(torch.tensor(0.3, dtype=torch.float64), rotation,
                        torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
-    depth, mask = _ray_cast(truth.apply(laptop.vertices.double()), laptop.faces, camera)
-    observed = backproject(depth, camera, mask)
-    pixels = pixel_observation(depth, mask)
-    make = lambda refine, **options: PoseEstimator(  # noqa: E731
-        stage.deform_net, stage.net.eval(), stage.config, refine, **options
-    )
-    args = (observed, camera, "laptop")
-    deformed = make("select").estimate_points(*args, seed=0, pixels=pixels).mesh.vertices.double()
-    result = make("rc").estimate_points(*args, seed=0, pixels=pixels)
+    deformed, result, partless = _select_rc_and_partless(stage, laptop, truth, "laptop")
     assert result.part is not None and result.part[0] == "lid_angle_deg"
     assert 70.0 <= result.part[1] <= 150.0
     moved = template_part("laptop").move(deformed, np.radians(result.part[1] - 110.0)).numpy()
@@ -212,8 +223,7 @@ def test_rc_fits_a_laptops_lid_and_reports_its_angle(stage_and_crops):
     extents = expected.max(0) - expected.min(0)
     np.testing.assert_allclose(result.size, float(result.similarity.scale) * extents, rtol=1e-5)
     assert result.to_dict()["part"] == {"lid_angle_deg": result.part[1]}
-    rigid = make("rc", parts=False).estimate_points(*args, seed=0, pixels=pixels)
-    assert rigid.part is None and "part" not in rigid.to_dict()
+    assert partless.part is None and "part" not in partless.to_dict()
 
 
 def test_rc_fits_a_bottles_body_height_and_reports_it(stage_and_crops):
@@ -229,26 +239,16 @@ def test_rc_fits_a_bottles_body_height_and_reports_it(stage_and_crops):
     import numpy as np
 
     from catpose.eval.baselines import UPRIGHT
-    from catpose.geometry import Intrinsics, Similarity, backproject
-    from catpose.refine import pixel_observation
+    from catpose.geometry import Similarity
     from catpose.shapes import _normalised
     from catpose.shapes.families import FAMILIES
     from catpose.shapes.parts import template_part
 
     stage, _ = stage_and_crops
-    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
     bottle = _normalised(dataclasses.replace(FAMILIES["bottle"].mean(), body_height=0.62).build())[0]  # fmt: skip
     truth = Similarity(torch.tensor(0.3, dtype=torch.float64), UPRIGHT.double(),
                        torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
-    depth, mask = _ray_cast(truth.apply(bottle.vertices.double()), bottle.faces, camera)
-    observed = backproject(depth, camera, mask)
-    pixels = pixel_observation(depth, mask)
-    make = lambda refine, **options: PoseEstimator(  # noqa: E731
-        stage.deform_net, stage.net.eval(), stage.config, refine, **options
-    )
-    args = (observed, camera, "bottle")
-    deformed = make("select").estimate_points(*args, seed=0, pixels=pixels).mesh.vertices.double()
-    result = make("rc").estimate_points(*args, seed=0, pixels=pixels)
+    deformed, result, partless = _select_rc_and_partless(stage, bottle, truth, "bottle")
     assert result.part is not None and result.part[0] == "body_height"
     assert 0.30 <= result.part[1] <= 0.68
     slid = template_part("bottle").move(deformed, result.part[1] - 0.49).numpy()
@@ -264,5 +264,4 @@ def test_rc_fits_a_bottles_body_height_and_reports_it(stage_and_crops):
     np.testing.assert_allclose((low + high) / 2, 0.0, atol=1e-6)
     assert float(np.linalg.norm(high - low)) == pytest.approx(1.0, abs=1e-6)
     assert result.to_dict()["part"] == {"body_height": result.part[1]}
-    rigid = make("rc", parts=False).estimate_points(*args, seed=0, pixels=pixels)
-    assert rigid.part is None and "part" not in rigid.to_dict()
+    assert partless.part is None and "part" not in partless.to_dict()
