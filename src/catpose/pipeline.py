@@ -109,7 +109,8 @@ class PoseResult:
         visible: Points lifted from the rendered pose (camera frame).
         part: ``(parameter, value)`` of the movable part render-and-compare fitted
             (e.g. ``("lid_angle_deg", 126.4)``, in the shape family's units:
-            :mod:`catpose.shapes.parts`), or None.
+            :mod:`catpose.shapes.parts`), or None (also for a bowl's taper, which
+            follows no single family parameter: its fit shows in :attr:`mesh` only).
     """
 
     similarity: Similarity
@@ -197,8 +198,9 @@ class PoseEstimator:
             and size are the stretched ones); False refines the pose only.
         parts: With ``refine="rc"``, also fit the motion of the template's movable part
             for the categories of :data:`catpose.refine.PARTS` (the laptop's lid angle,
-            the bottle's body height: :func:`catpose.shapes.parts.template_part`); the
-            reported mesh is the moved one and :attr:`PoseResult.part` its parameter.
+            the bottle's body height, the bowl's taper:
+            :func:`catpose.shapes.parts.template_part`); the reported mesh is the moved
+            one and :attr:`PoseResult.part` its parameter.
 
     Raises:
         ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.
@@ -440,7 +442,7 @@ class PoseEstimator:
                 if polished >= score:  # keep the more render-consistent of the two
                     similarity, visible, score, mesh = refined, seen, polished, shape
                     overlap = refinement.overlap
-                    if refinement.part is not None:
+                    if refinement.part is not None and part.motion.parameter is not None:
                         fitted_part = (
                             part.motion.parameter,
                             part.parameter_value(refinement.part),

@@ -66,10 +66,11 @@ def test_moving_the_templates_part_builds_the_familys_shape_at_that_parameter(
     assert abs(part.parameter_value(motion) - value) < 1e-9
 
 
-@pytest.mark.parametrize("category", ["laptop", "camera", "bottle"])
+@pytest.mark.parametrize("category", ["laptop", "camera", "bottle", "bowl"])
 def test_the_part_moves_differentiably_and_not_at_rest(category):
     """At rest the mesh is unchanged; the derivative in the motion matches central finite
-    differences (float64 gradcheck); the vertices off the part never move."""
+    differences (float64 gradcheck); the vertices off the part never move (the bowl's
+    taper moves all but those on its axis)."""
     part = template_part(category)
     vertices = template(category).vertices.double()
     torch.testing.assert_close(part.move(vertices, part.at_rest), vertices, rtol=0, atol=1e-15)
@@ -77,12 +78,13 @@ def test_the_part_moves_differentiably_and_not_at_rest(category):
     assert torch.autograd.gradcheck(lambda x: part.move(vertices, x), (value,))
     moved = part.move(vertices, part.at_rest + 0.3)
     assert torch.equal(moved[~part.mask], vertices[~part.mask])
-    assert float((moved[part.mask] - vertices[part.mask]).norm(dim=1).min()) > 0
+    movable = part.mask & (vertices[:, [0, 2]].norm(dim=1) > 1e-6)
+    assert float((moved[movable] - vertices[movable]).norm(dim=1).min()) > 0
 
 
-def test_only_the_laptop_the_camera_and_the_bottle_have_a_movable_part():
+def test_every_category_but_the_can_and_the_mug_has_a_movable_part():
     have = {c for c in CATEGORIES if template_part(c) is not None}
-    assert have == {"laptop", "camera", "bottle"}
+    assert have == {"laptop", "camera", "bottle", "bowl"}
     assert torch.equal(template_part(5).mask, template_part("laptop").mask)  # NOCS ids too
 
 
@@ -112,3 +114,50 @@ def test_the_bottles_slide_keeps_the_base_and_the_top_and_maps_heights_piecewise
     # the family's whole range (at its top the neck is still 0.145 long)
     assert part.low == pytest.approx(0.30 - 0.49)
     assert part.high == pytest.approx(0.68 - 0.49)
+
+
+def test_the_bowls_taper_scales_the_distance_from_its_axis_linearly_in_the_height():
+    """Hand-worked: the mean bowl is 0.57 of its family's units high (depth 0.55 on a
+    foot of 0.02). A taper of 0.2 keeps every height and scales a point's distance from
+    the axis (the bowl's axis is the NOCS y axis) by ``1 + 0.2 (h / 0.57 - 1/2)``, ``h``
+    its height above the base: 0.9 at the base, 1 at mid-height, 1.1 at the rim. Its
+    range spans the rim-to-base ratios of the family's base radii (0.22-0.65, mean
+    0.435): ``(1 + v / 2) / (1 - v / 2)`` from 0.435 / 0.65 to 0.435 / 0.22; no family
+    parameter follows it."""
+    part = template_part("bowl")
+    vertices = template("bowl").vertices.double()
+    height = ((vertices[:, 1] - vertices[:, 1].min()) / part.unit).numpy()
+    moved = part.move(vertices, 0.2)
+    np.testing.assert_allclose(moved[:, 1].numpy(), vertices[:, 1].numpy(), atol=1e-12)
+    radius = vertices[:, [0, 2]].norm(dim=1).numpy()
+    far = radius > 1e-3
+    factor = moved[:, [0, 2]].norm(dim=1).numpy()[far] / radius[far]
+    np.testing.assert_allclose(factor, 1 + 0.2 * (height[far] / 0.57 - 0.5), atol=1e-6)
+    # the direction from the axis is kept
+    cosine = (moved[far][:, [0, 2]] * vertices[far][:, [0, 2]]).sum(1) / (
+        moved[far][:, [0, 2]].norm(dim=1) * vertices[far][:, [0, 2]].norm(dim=1)
+    )
+    assert float(cosine.min()) > 1 - 1e-12
+    ratio = lambda v: (1 + v / 2) / (1 - v / 2)  # noqa: E731
+    assert ratio(part.low) == pytest.approx(0.435 / 0.65)
+    assert ratio(part.high) == pytest.approx(0.435 / 0.22)
+    assert part.motion.parameter is None and part.parameter_value(0.2) == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("base_radius", [0.22, 0.65])
+def test_a_taper_brings_the_template_near_a_bowl_of_another_base_radius(base_radius):
+    """The family's bowls at the ends of its base-radius range (the rest at the mean):
+    the best taper over a grid of its range moves the template (renormalised) to below
+    half of its distance from them (measured 0.30 and 0.33)."""
+    part = template_part("bowl")
+    tpl = template("bowl")
+    faces = tpl.faces.numpy()
+    truth = _built("bowl", base_radius=base_radius)
+    template_mesh = trimesh.Trimesh(tpl.vertices.double().numpy(), faces, process=False)
+    best = min(
+        _chamfer(
+            trimesh.Trimesh(_in_nocs(part.move(tpl.vertices.double(), v).numpy()), faces), truth
+        )
+        for v in np.linspace(part.low, part.high, 13)
+    )
+    assert best < 0.5 * _chamfer(template_mesh, truth)

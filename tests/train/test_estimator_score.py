@@ -108,8 +108,8 @@ def test_a_score_tolerance_that_is_not_positive_is_refused(stage_and_crops, tole
 
 
 def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_crops):
-    """With the stretch (the default), ``rc``'s mesh is ``select``'s deformed mesh
-    stretched along each object axis and renormalised: per axis an exact affine function
+    """With the stretch (the default; the parts off), ``rc``'s mesh is ``select``'s
+    deformed mesh stretched along each object axis and renormalised: per axis an exact affine function
     of the unstretched coordinates (NumPy least squares), bounding box centred with unit
     diagonal (when the refinement was kept; else it is the deformed mesh), and the
     reported size is the pose's scale times its extents. Without the stretch the mesh is
@@ -122,7 +122,9 @@ def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_cro
     make = lambda refine, **options: PoseEstimator(  # noqa: E731
         stage.deform_net, stage.net.eval(), stage.config, refine, **options
     )
-    select, stretched, rigid = make("select"), make("rc"), make("rc", stretch=False)
+    # (without the movable parts, which move vertices of bottles and bowls otherwise)
+    select = make("select")
+    stretched, rigid = make("rc", parts=False), make("rc", stretch=False, parts=False)
     changed = 0
     items = [i for i in range(len(train)) if train[i]["category"] in STRETCH][:4]
     assert items
@@ -265,3 +267,42 @@ def test_rc_fits_a_bottles_body_height_and_reports_it(stage_and_crops):
     assert float(np.linalg.norm(high - low)) == pytest.approx(1.0, abs=1e-6)
     assert result.to_dict()["part"] == {"body_height": result.part[1]}
     assert partless.part is None and "part" not in partless.to_dict()
+
+
+def test_rc_tapers_a_bowl_and_reports_no_part_parameter(stage_and_crops):
+    """A bowl narrower at its base (base radius 0.25; the template's 0.435; the family's
+    own construction), ray cast by trimesh at an upright pose: ``rc``'s mesh is
+    ``select``'s deformed template tapered (each point's x and z scaled by a factor
+    linear in its height, which stays), then stretched radially and renormalised: its x
+    is exactly ``a x + b x y + c`` of the deformed mesh's (least squares, 1e-6), not
+    ``a x + c``, and its y exactly affine in y; no part parameter is reported (the taper
+    follows no family parameter), and ``parts=False`` leaves x affine in x."""
+    import dataclasses
+
+    import numpy as np
+
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Similarity
+    from catpose.shapes import _normalised
+    from catpose.shapes.families import FAMILIES
+
+    stage, _ = stage_and_crops
+    bowl = _normalised(dataclasses.replace(FAMILIES["bowl"].mean(), base_radius=0.25).build())[0]
+    truth = Similarity(torch.tensor(0.25, dtype=torch.float64), UPRIGHT.double(),
+                       torch.tensor([0.0, 0.0, 0.6], dtype=torch.float64))  # fmt: skip
+    deformed, result, partless = _select_rc_and_partless(stage, bowl, truth, "bowl")
+    assert result.part is None and "part" not in result.to_dict()
+    x, y = deformed[:, 0].numpy(), deformed[:, 1].numpy()
+    ones = np.ones(len(x))
+
+    def residual(reported: np.ndarray, *columns) -> float:
+        design = np.stack(columns, axis=1)
+        coefficients, *_ = np.linalg.lstsq(design, reported, rcond=None)
+        return float(np.abs(design @ coefficients - reported).max())
+
+    reported = result.mesh.vertices.double().numpy()
+    assert residual(reported[:, 0], x, x * y, ones) < 1e-6
+    assert residual(reported[:, 0], x, ones) > 1e-4  # the taper moved it
+    assert residual(reported[:, 1], y, ones) < 1e-6
+    untapered = partless.mesh.vertices.double().numpy()
+    assert residual(untapered[:, 0], x, ones) < 1e-6

@@ -90,11 +90,20 @@ stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 c
 refinement takes about 12 % longer with the stretch (more steps before it stops)."""
 
 
-PARTS = ("laptop", "bottle")
+PARTS = ("laptop", "bottle", "bowl")
 """The categories whose template's movable part (:func:`catpose.shapes.parts.template_part`)
 render-and-compare fits in :class:`catpose.pipeline.PoseEstimator`: the laptop's lid
-angle and the bottle's body height (its shoulder sliding up the axis; with the bottle's
-radial stretch). The bottle's, measured on the same two sets re-drawn on 2026-12-18 with
+angle, the bottle's body height (its shoulder sliding up the axis; with the bottle's
+radial stretch) and the bowl's taper (with its radial stretch). The bowl's, measured on
+the development sets below with that day's demo model, without -> with it: bowls'
+shape Chamfer distance (x1e-3) 1.47 -> 0.90 and 1.30 -> 0.97 (template 1.48 and 1.49),
+their IoU / angle metrics the same (5 deg / 2 cm 94.8 -> 100 on the first); all
+categories' CD 2.16 -> 2.06 and 2.35 -> 2.29, nothing lower; a bowl's refinement takes
+22.5 -> 26.9 steps of 9.9 -> 14.0 ms on the second set (2880 faces: the BVH rebuilt
+every step), 0.27 -> 0.27 and 0.27 -> 0.30 s/object over all categories. Not adopted: a
+taper for mugs (about the cup's axis, the handle moving with the wall): mugs' CD 1.37 ->
+1.29 and 1.95 -> 1.88 but 10 deg / 5 cm 53.6 -> 54.0 and 59.4 -> 55.9, and 0.31 / 0.33
+s/object with both. The bottle's, measured on the same two sets re-drawn on 2026-12-18 with
 that day's demo model, bottles only, without -> with it: shape Chamfer distance (x1e-3)
 1.95 -> 1.85 and 3.21 -> 2.69 (template 2.02 and 3.35), IoU75 65.7 -> 69.5 and
 22.2 -> 43.9, 5 deg / 5 cm 96.0 -> 100.0 and 72.8 -> 74.3; all categories' IoU75 62.0 ->

@@ -37,7 +37,9 @@ class MovablePart:
     the family's own coordinates (before NOCS normalisation), about its mean shape.
 
     Attributes:
-        parameter: The family parameter the motion follows.
+        parameter: The family parameter the motion follows (None: a motion that follows
+            no single parameter, such as a bowl's taper, which its base radius and its
+            flare both change).
         kind: ``"turn"``: the part turns about the line through ``origin`` along
             ``axis`` (the value is the angle, radians, right-handed about ``axis``);
             ``"extend"``: the part stretches along ``axis`` away from the plane through
@@ -46,7 +48,11 @@ class MovablePart:
             ``origin`` (along ``axis``) slides along ``axis`` by the value (a length),
             the shape below it stretching from the plane and the shape between it and
             ``stops[2]`` compressing up to there (a piecewise-linear map of the height;
-            nothing above ``stops[2]`` moves).
+            nothing above ``stops[2]`` moves); ``"taper"``: every point's distance from
+            the line through ``origin`` along ``axis`` is scaled by ``1 + value (a /
+            stops[0] - 1/2)``, ``a`` its height above ``origin`` along ``axis`` and
+            ``stops[0]`` the shape's height (the mid-height keeps its radius, the top
+            widens by ``value / 2`` of it and the bottom narrows as much).
         origin: ``(3,)`` a point of the hinge line or of the plane the part grows from.
         axis: ``(3,)`` unit direction.
         contains: ``(N, 3)`` points -> ``(N,)`` bool: which of the mean shape's points
@@ -54,15 +60,16 @@ class MovablePart:
         low, high: The motion's range that the parameter's range allows.
         per_unit: The parameter's change per unit of the motion (degrees per radian for
             a turn; the parameter's mean value for an extension, whose factor multiplies
-            it; 1 for a slide, whose length adds to it).
-        at_rest: The motion's value of the mean shape (0 for a turn or a slide, 1 for an
-            extension).
+            it; 1 for a slide, whose length adds to it; unused for a taper).
+        at_rest: The motion's value of the mean shape (0 for a turn, a slide or a taper,
+            1 for an extension).
         stops: A slide's three heights above ``origin`` along ``axis``: where the part
-            starts, where it ends, and the fixed top (empty for the other kinds).
+            starts, where it ends, and the fixed top; a taper's one: the shape's height
+            (empty for the other kinds).
     """
 
-    parameter: str
-    kind: Literal["turn", "extend", "slide"]
+    parameter: str | None
+    kind: Literal["turn", "extend", "slide", "taper"]
     origin: tuple[float, float, float]
     axis: tuple[float, float, float]
     contains: Callable[[np.ndarray], np.ndarray]
@@ -74,10 +81,29 @@ class MovablePart:
 
     def parameter_value(self, mean: float, motion: float) -> float:
         """The family parameter of the shape moved by ``motion`` from the mean shape
-        (whose parameter is ``mean``)."""
+        (whose parameter is ``mean``; a motion without one, a taper: ``motion``)."""
+        if self.parameter is None:
+            return motion
         if self.kind in ("turn", "slide"):
             return mean + self.per_unit * motion
         return self.per_unit * motion
+
+
+def _taper(low: float, high: float, height: float) -> MovablePart:
+    """A taper of the whole shape about the +y axis through the origin, ``height`` high,
+    over the values ``[low, high]`` (see :class:`MovablePart`); no family parameter."""
+    return MovablePart(
+        None,
+        "taper",
+        (0.0, 0.0, 0.0),
+        (0.0, 1.0, 0.0),
+        lambda points: np.ones(np.asarray(points).shape[0], dtype=bool),
+        low,
+        high,
+        1.0,
+        0.0,
+        (height,),
+    )
 
 
 def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -370,6 +396,17 @@ class BowlParams(_Params):
             base = [(0.0, 0.0), (rb, 0.0)]
         profile = base + outer[1:] + inner + [(0.0, foot + w)]
         return _revolve(profile)
+
+    def movable_part(self) -> MovablePart:
+        """The whole bowl tapering about its axis. The family's base radius and flare
+        both change how a bowl narrows to its base; the taper follows neither exactly
+        (no parameter), and its range is the one that spans the rim-to-base radius
+        ratios of the family's base radii: ``q = (1 + v / 2) / (1 - v / 2)`` from
+        ``base_radius / max`` to ``base_radius / min``."""
+        lo, hi = self.ranges()["base_radius"]
+        ratios = (self.base_radius / hi, self.base_radius / lo)
+        low, high = (2 * (q - 1) / (q + 1) for q in ratios)
+        return _taper(low, high, max(self.foot - 0.02, 0.0) + self.depth)
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Movable parts of the category templates: the laptop's lid, the camera's lens, the
-bottle's shoulder.
+bottle's shoulder, the bowl's taper.
 
 Some shape parameters move one part of the shape and leave the rest: the lid opening
 angle turns a laptop's lid about its hinge, the lens length pushes a camera's lens
@@ -7,7 +7,9 @@ forward, and the body height slides a bottle's shoulder up its axis (the body be
 stretching, the neck above shortening). On the demo's held-out test shapes these explain
 much of the template's error: the mean laptop with the instance's own lid angle is at
 0.07 of the template's Chamfer distance, the mean camera with its own lens length at
-0.41, the mean bottle with its own body height at 0.56.
+0.41, the mean bottle with its own body height at 0.56. A bowl's "part" is the whole
+bowl: a taper about its axis (no single family parameter; base radius and flare both
+change how a bowl narrows to its base).
 
 :func:`template_part` finds the part on the shipped template (by position, from the
 family's mean parameters: :meth:`catpose.shapes.families.LaptopParams.movable_part`) and
@@ -41,9 +43,11 @@ class TemplatePart:
         motion: The family's description (its own coordinates; kind, parameter, range).
         mask: ``(V,)`` bool, the template's vertices on the part.
         origin: ``(3,)`` float64, a point of the hinge line (``turn``) or of the plane the
-            part extends (``extend``) or slides (``slide``) from, NOCS frame.
+            part extends (``extend``) or slides (``slide``) from, or the taper's base on
+            its axis (``taper``), NOCS frame.
         axis: ``(3,)`` float64 unit direction.
-        mean: The family parameter's value of the template (the mean shape).
+        mean: The family parameter's value of the template (the mean shape; 0 for a
+            motion that follows no parameter).
         unit: NOCS length of one unit of the family's own coordinates (a slide's value
             and :attr:`motion`'s ``stops`` are in the latter).
     """
@@ -78,8 +82,9 @@ class TemplatePart:
         Args:
             vertices: ``(V, 3)`` vertices with the template's order (NOCS frame).
             value: The motion, a scalar: radians about :attr:`axis` for a turn, the
-                factor for an extension, the length (the family's units) for a slide
-                (:attr:`at_rest` leaves the mesh as it is).
+                factor for an extension, the length (the family's units) for a slide,
+                the radius's change per height for a taper (:attr:`at_rest` leaves the
+                mesh as it is).
 
         Returns:
             ``(V, 3)`` the moved vertices (the others unchanged).
@@ -106,11 +111,16 @@ class TemplatePart:
         elif self.kind == "extend":
             along = relative @ axis
             moved = vertices + ((value - 1) * along)[:, None] * axis
-        else:  # slide: the height's piecewise-linear map, ramping up, flat, ramping down
+        elif self.kind == "slide":  # the height's piecewise-linear map: up, flat, down
             start, end, top = (stop * self.unit for stop in self.motion.stops)
             along = relative @ axis
             share = torch.minimum(along / start, (top - along) / (top - end)).clamp(0.0, 1.0)
             moved = vertices + (value * self.unit * share)[:, None] * axis
+        else:  # taper: the distance from the axis scaled linearly in the height
+            along = relative @ axis
+            radial = relative - along[:, None] * axis
+            factor = 1 + value * (along / (self.motion.stops[0] * self.unit) - 0.5)
+            moved = origin + along[:, None] * axis + factor[:, None] * radial
         return torch.where(self.mask[:, None], moved, vertices)
 
     def parameter_value(self, value: float) -> float:
@@ -122,7 +132,7 @@ class TemplatePart:
 @cache
 def template_part(category: str | int) -> TemplatePart | None:
     """The movable part of the shipped template of ``category`` (a name or NOCS id), or
-    None (bowls, cans and mugs have none).
+    None (cans have none).
 
     Raises:
         InputError: ``category`` is unknown.
@@ -146,6 +156,6 @@ def template_part(category: str | int) -> TemplatePart | None:
         mask,
         origin,
         axis / axis.norm(),
-        float(getattr(mean, motion.parameter)),
+        0.0 if motion.parameter is None else float(getattr(mean, motion.parameter)),
         1.0 / diagonal,
     )
