@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from raycast_oracle import ray_cast_scene
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -136,22 +137,7 @@ def test_refinement_refuses_an_axis_that_is_not_a_direction(axis):
 
 def _ray_cast_scene(meshes, camera=INTRINSICS):
     """Depth and the id of the first-hit mesh per pixel (-1: none) by trimesh ray casting."""
-    from trimesh.ray.ray_triangle import RayMeshIntersector
-
-    parts = [trimesh.Trimesh(v.numpy(), f.numpy(), process=False) for v, f in meshes]
-    owner = np.concatenate([np.full(len(p.faces), i) for i, p in enumerate(parts)])
-    scene = trimesh.util.concatenate(parts)
-    u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
-    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy,
-                     np.ones(u.shape)], -1).reshape(-1, 3)  # fmt: skip
-    triangles, ray_ids, hits = RayMeshIntersector(scene).intersects_id(
-        np.zeros_like(rays), rays, multiple_hits=False, return_locations=True
-    )
-    depth = np.zeros(rays.shape[0])
-    ids = np.full(rays.shape[0], -1)
-    depth[ray_ids], ids[ray_ids] = hits[:, 2], owner[triangles]
-    shape = (camera.height, camera.width)
-    return torch.tensor(depth.reshape(shape)), torch.tensor(ids.reshape(shape))
+    return ray_cast_scene(meshes, camera)
 
 
 def _occluded_case(wall: bool = False):

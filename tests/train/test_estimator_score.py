@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from raycast_oracle import ray_cast_scene
 
 from catpose.errors import ConfigError
 from catpose.pipeline import PoseEstimator
@@ -154,21 +155,8 @@ def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_cro
 
 def _ray_cast(vertices: torch.Tensor, faces: torch.Tensor, camera):
     """Depth and hit mask of one mesh by trimesh ray casting (the observation)."""
-    import numpy as np
-    import trimesh
-    from trimesh.ray.ray_triangle import RayMeshIntersector
-
-    scene = trimesh.Trimesh(vertices.numpy(), faces.numpy(), process=False)
-    u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
-    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy,
-                     np.ones(u.shape)], -1).reshape(-1, 3)  # fmt: skip
-    _, ray_ids, hits = RayMeshIntersector(scene).intersects_id(
-        np.zeros_like(rays), rays, multiple_hits=False, return_locations=True
-    )
-    depth = np.zeros(rays.shape[0])
-    depth[ray_ids] = hits[:, 2]
-    depth = torch.tensor(depth.reshape(camera.height, camera.width))
-    return depth, depth > 0
+    depth, owner = ray_cast_scene([(vertices, faces)], camera)
+    return depth, owner == 0
 
 
 def _select_rc_and_partless(stage, instance, truth, category: str):
