@@ -24,9 +24,10 @@ and a similarity. :data:`STRETCH` says which categories it is used for by
 :class:`catpose.pipeline.PoseEstimator`.
 
 With ``part`` (a template's movable part, :func:`catpose.shapes.parts.template_part`: the
-laptop's lid, the camera's lens, the bottle's shoulder) the part's motion is fitted as well: the mesh's vertices
-move every step, so the renderer rebuilds its BVH each step (about 2 ms for these
-meshes).
+laptop's lid, the camera's lens, the bottle's shoulder, the bowl's taper) the part's
+motion is fitted as well: the mesh's vertices move every step, so the renderer rebuilds
+its BVH each step (about 1.5 us per face: 1.3 ms for the laptop, 2.5 for the bottle, 3.2
+for the bowl).
 """
 
 from __future__ import annotations
@@ -231,8 +232,9 @@ class RefineResult:
     start_overlap: The same of the starting pose's render (None without ``pixels``).
     stretch: ``(3,)`` per-axis factors (object frame) of ``similarity``'s step, or None
         without ``stretch`` (:func:`stretched_shape` makes the mesh and pose of both).
-    part: The movable part's motion of ``similarity``'s step (radians or factor,
-        :meth:`catpose.shapes.parts.TemplatePart.move`), or None without ``part``.
+    part: The movable part's motion of ``similarity``'s step (radians, factor, length
+        or taper: :meth:`catpose.shapes.parts.TemplatePart.move`), or None without
+        ``part``.
     """
 
     similarity: Similarity
@@ -290,7 +292,7 @@ def render_and_compare(
             have the template's vertices, e.g. DeformNet's deformation of it), within
             the part's range.
         part_lr: Its step size (radians per step for a turn, factor per step for an
-            extension).
+            extension, family units per step for a slide, taper per step).
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;

@@ -159,7 +159,8 @@ class _Params:
         return "test" if unit(first) > 0.5 and unit(second) < 0.5 else "train"
 
     def movable_part(self) -> MovablePart | None:
-        """The part of this shape that one parameter moves (None: the family has none).
+        """The part of this shape that one parameter moves, or a motion of the whole shape
+        that follows no single parameter (a bowl's taper); None: the family has none.
 
         Only meaningful for the mean shape (the template): the part is found by position.
         """

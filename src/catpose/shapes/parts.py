@@ -132,7 +132,7 @@ class TemplatePart:
 @cache
 def template_part(category: str | int) -> TemplatePart | None:
     """The movable part of the shipped template of ``category`` (a name or NOCS id), or
-    None (cans have none).
+    None (cans and mugs have none).
 
     Raises:
         InputError: ``category`` is unknown.
