@@ -26,8 +26,8 @@ and a similarity. :data:`STRETCH` says which categories it is used for by
 With ``part`` (a template's movable part, :func:`catpose.shapes.parts.template_part`: the
 laptop's lid, the camera's lens, the bottle's shoulder, the bowl's taper) the part's
 motion is fitted as well: the mesh's vertices move every step, so the renderer rebuilds
-its BVH each step (about 1.5 us per face: 1.3 ms for the laptop, 2.5 for the bottle, 3.2
-for the bowl).
+its BVH each step (about 1.1-1.2 us per face on this project's VM: 1.3 ms for the
+laptop, 2.5 for the bottle, 3.2 for the bowl).
 """
 
 from __future__ import annotations
@@ -99,7 +99,9 @@ radial stretch) and the bowl's taper (with its radial stretch). The bowl's, meas
 the development sets below with that day's demo model, without -> with it: bowls'
 shape Chamfer distance (x1e-3) 1.47 -> 0.90 and 1.30 -> 0.97 (template 1.48 and 1.49),
 their IoU / angle metrics the same (5 deg / 2 cm 94.8 -> 100 on the first); all
-categories' CD 2.16 -> 2.06 and 2.35 -> 2.29, nothing lower; a bowl's refinement takes
+categories' CD 2.16 -> 2.06 and 2.35 -> 2.29, the other metrics within 0.2; on the demo's
+test scenes bowls' CD 1.76 -> 1.28, ten of eleven bowls as near or nearer, one 2.5 ->
+5.9 cm away (bowls' 5 deg / 5 cm 100 -> 90.9); a bowl's refinement takes
 22.5 -> 26.9 steps of 9.9 -> 14.0 ms on the second set (2880 faces: the BVH rebuilt
 every step), 0.27 -> 0.27 and 0.27 -> 0.30 s/object over all categories. Not adopted: a
 taper for mugs (about the cup's axis, the handle moving with the wall): mugs' CD 1.37 ->
