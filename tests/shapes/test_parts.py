@@ -126,7 +126,9 @@ def test_the_bowls_taper_scales_the_distance_from_its_axis_linearly_in_the_heigh
     parameter follows it."""
     part = template_part("bowl")
     vertices = template("bowl").vertices.double()
-    height = ((vertices[:, 1] - vertices[:, 1].min()) / part.unit).numpy()
+    built = FAMILIES["bowl"].mean().build()  # the family's units per NOCS unit: its diagonal
+    diagonal = float(np.linalg.norm(built.bounds[1] - built.bounds[0]))
+    height = ((vertices[:, 1] - vertices[:, 1].min()) * diagonal).numpy()
     moved = part.move(vertices, 0.2)
     np.testing.assert_allclose(moved[:, 1].numpy(), vertices[:, 1].numpy(), atol=1e-12)
     radius = vertices[:, [0, 2]].norm(dim=1).numpy()
