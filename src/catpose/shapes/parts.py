@@ -83,8 +83,8 @@ class TemplatePart:
             vertices: ``(V, 3)`` vertices with the template's order (NOCS frame).
             value: The motion, a scalar: radians about :attr:`axis` for a turn, the
                 factor for an extension, the length (the family's units) for a slide,
-                the radius's change per height for a taper (:attr:`at_rest` leaves the
-                mesh as it is).
+                for a taper the radius's change from the bottom to the top as a
+                fraction of it (:attr:`at_rest` leaves the mesh as it is).
 
         Returns:
             ``(V, 3)`` the moved vertices (the others unchanged).
@@ -100,6 +100,7 @@ class TemplatePart:
         value = torch.as_tensor(value, dtype=vertices.dtype)
         origin, axis = self.origin.to(vertices.dtype), self.axis.to(vertices.dtype)
         relative = vertices - origin
+        along = relative @ axis  # each vertex's height along the axis
         if self.kind == "turn":  # Rodrigues' formula about the fixed axis
             cross = torch.linalg.cross(torch.eye(3, dtype=vertices.dtype), axis.expand(3, 3))
             rotation = (
@@ -109,15 +110,12 @@ class TemplatePart:
             )
             moved = relative @ rotation.T + origin
         elif self.kind == "extend":
-            along = relative @ axis
             moved = vertices + ((value - 1) * along)[:, None] * axis
         elif self.kind == "slide":  # the height's piecewise-linear map: up, flat, down
             start, end, top = (stop * self.unit for stop in self.motion.stops)
-            along = relative @ axis
             share = torch.minimum(along / start, (top - along) / (top - end)).clamp(0.0, 1.0)
             moved = vertices + (value * self.unit * share)[:, None] * axis
         else:  # taper: the distance from the axis scaled linearly in the height
-            along = relative @ axis
             radial = relative - along[:, None] * axis
             factor = 1 + value * (along / (self.motion.stops[0] * self.unit) - 0.5)
             moved = origin + along[:, None] * axis + factor[:, None] * radial
