@@ -22,8 +22,10 @@ from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
+    NETWORK_SCALE,
     PARTS,
     SCORE_TOLERANCE,
+    SHAPE_PRIOR,
     STRETCH,
     TURNS,
     UPRIGHT_TURNS,
@@ -37,6 +39,7 @@ from catpose.refine import (
     select_hypothesis,
     stretched_shape,
     support_plane,
+    touches_image_border,
     turned,
     upright,
     visible_points,
@@ -377,10 +380,12 @@ class PoseEstimator:
         if axis is not None:
             similarity = upright(similarity, axis)
 
-        def icp_from(start: Similarity) -> tuple[Similarity, torch.Tensor]:
+        def icp_from(start: Similarity, scaled: bool = True) -> tuple[Similarity, torch.Tensor]:
             pose, seen = start, self.visible_points(start, mesh, observed.double(), intrinsics)
             for _ in range(ICP_PASSES):  # what the camera sees changes with the pose
-                pose = refine_with_icp(pose, seen, observed.double(), axis=axis)
+                pose = refine_with_icp(
+                    pose, seen, observed.double(), axis=axis, estimate_scale=scaled
+                )
                 seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
             return pose, seen
 
@@ -395,10 +400,11 @@ class PoseEstimator:
                     return None
                 return handle.turn, turned(pose, handle.turn, handle.centre)
 
+            scaled = info.name not in NETWORK_SCALE
             chosen = select_hypothesis(
                 similarity,
                 observed.double(),
-                icp_from,
+                lambda start: icp_from(start, scaled),
                 (TURNS if axis is None else UPRIGHT_TURNS).get(info.name, ()),
                 align=handle_turn if info.name in HANDLE_CATEGORIES else None,
             )
@@ -409,6 +415,8 @@ class PoseEstimator:
                     part = None  # another mesh (the instance-level protocol's)
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
+                # cut by the image's border: what lies beyond keeps the template's shape
+                cut = touches_image_border(pixels, intrinsics)
                 with torch.enable_grad():
                     refinement = render_and_compare(
                         similarity,
@@ -420,6 +428,7 @@ class PoseEstimator:
                         pixels=pixels,
                         stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
                         part=part,
+                        shape_prior=SHAPE_PRIOR.get(info.name, 0.0) if cut else 0.0,
                     )
                 refined, frame, moved = refinement.similarity, refinement.similarity, mesh
                 if refinement.part is not None:  # the part moved as fitted

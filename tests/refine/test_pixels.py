@@ -15,6 +15,7 @@ from catpose.refine import (
     pixel_loss,
     pixel_observation,
     points_observation,
+    touches_image_border,
 )
 from catpose.render.base import RenderOutput, Window
 
@@ -155,3 +156,28 @@ def test_pooling_refuses_a_bad_factor():
     )
     with pytest.raises(InputError, match="factor"):
         observation_in_window(obs, Window(0, 0, 2, 2), 0)
+
+
+@pytest.mark.parametrize(
+    "rows, cols, touches",
+    [
+        (slice(10, 20), slice(10, 20), False),  # inside
+        (slice(0, 5), slice(10, 20), True),  # top row
+        (slice(10, 20), slice(0, 3), True),  # left column
+        (slice(35, 40), slice(10, 20), True),  # bottom row (image height 40)
+        (slice(10, 20), slice(44, 50), True),  # right column (image width 50)
+        (slice(1, 39), slice(1, 49), False),  # one pixel short of every edge
+    ],
+)
+def test_touches_image_border_by_hand(rows, cols, touches):
+    """Hand-made masks in a 50x40 image: the mask reaches an edge or it does not, whatever
+    margin :func:`pixel_observation` kept (its crop is clipped at the image either way),
+    and the same from the instance's back-projected points alone."""
+    camera = Intrinsics(60.0, 60.0, 25.0, 20.0, 50, 40)
+    depth = torch.full((40, 50), 0.8, dtype=torch.float64)
+    mask = torch.zeros(40, 50, dtype=torch.bool)
+    mask[rows, cols] = True
+    for margin in (0, 3, 100):
+        assert touches_image_border(pixel_observation(depth, mask, margin), camera) is touches
+    observed = backproject(depth, camera, mask)
+    assert touches_image_border(points_observation(observed, camera), camera) is touches

@@ -386,3 +386,28 @@ def test_refinement_refuses_an_unknown_stretch_or_a_part_of_another_topology(opt
     truth, observed, _ = _case(mesh)
     with pytest.raises(InputError, match=message):
         render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)
+
+
+def test_a_shape_prior_keeps_the_stretch_at_rest():
+    """The can of the radial-stretch test (1.15x wider, 0.87x as tall as the template) fitted
+    from the true pose with a strong shape prior: the fitted stretch stays within 1 % of
+    none, where without the prior it follows the can's proportions (its width-to-height
+    ratio above 1.1)."""
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+
+    mesh = template("can")
+    truth, _, _ = _case(mesh)
+    true_stretch = torch.tensor([1.15, 0.87, 1.15], dtype=torch.float64)
+    stretched = TriangleMesh(_normalised(mesh.vertices.double() * true_stretch), mesh.faces)
+    depth, owner = _ray_cast_scene([(truth.apply(stretched.vertices), mesh.faces)])
+    mask = owner == 0
+    observed, up = backproject(depth, INTRINSICS, mask), truth.rotation[:, 1]
+    held = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=40,
+                              patience=10, axis=up, pixels=pixel_observation(depth, mask),
+                              stretch="radial", stretch_lr=0.05, shape_prior=100.0)  # fmt: skip
+    assert float(held.stretch.log().abs().max()) < 0.01, held.stretch
+    free = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=40,
+                              patience=10, axis=up, pixels=pixel_observation(depth, mask),
+                              stretch="radial", stretch_lr=0.05)  # fmt: skip
+    assert float(free.stretch[0] / free.stretch[1]) > 1.1, free.stretch

@@ -294,3 +294,80 @@ def test_rc_tapers_a_bowl_and_reports_no_part_parameter(stage_and_crops):
     assert residual(reported[:, 1], y, ones) < 1e-6
     untapered = partless.mesh.vertices.double().numpy()
     assert residual(untapered[:, 0], x, ones) < 1e-6
+
+
+def _ray_cast_observation(instance, truth):
+    """``instance`` placed by ``truth``, ray cast by trimesh into the 128x96 camera: the
+    camera, the observed points and the pixel observation."""
+    from catpose.geometry import Intrinsics, backproject
+    from catpose.refine import pixel_observation
+
+    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
+    depth, mask = _ray_cast(truth.apply(instance.vertices.double()), instance.faces, camera)
+    return camera, backproject(depth, camera, mask), pixel_observation(depth, mask)
+
+
+@pytest.mark.parametrize("category, rigid", [("bottle", True), ("can", False)])
+def test_select_aligns_only_network_scale_categories_at_the_networks_scale(
+    stage_and_crops, category, rigid
+):
+    """A template ray cast by trimesh at an upright pose: ``select``'s ICP keeps exactly
+    the scale of the network's own pose (``refine="none"``, the same seed) for a bottle
+    (:data:`catpose.refine.NETWORK_SCALE`) and changes it for a can."""
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Similarity
+    from catpose.refine import NETWORK_SCALE
+    from catpose.shapes import template
+
+    assert (category in NETWORK_SCALE) is rigid
+    stage, _ = stage_and_crops
+    truth = Similarity(torch.tensor(0.3, dtype=torch.float64), UPRIGHT.double(),
+                       torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+    camera, observed, _ = _ray_cast_observation(template(category), truth)
+    scales = {
+        refine: float(
+            PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, refine)
+            .estimate_points(observed, camera, category, seed=0)
+            .similarity.scale
+        )
+        for refine in ("none", "select")
+    }
+    if rigid:
+        assert scales["select"] == scales["none"]
+    else:
+        assert abs(scales["select"] / scales["none"] - 1) > 1e-3, scales
+
+
+def test_rc_puts_its_shape_prior_only_on_crops_the_image_border_cuts(stage_and_crops, monkeypatch):
+    """A bottle ray cast in the middle of the image and shifted until the image's left edge
+    cuts it: ``rc`` gives render-and-compare the bottle's shape prior
+    (:data:`catpose.refine.SHAPE_PRIOR`) for the second only, from the images and from the
+    points alone; a can cut alike gets none (not a category of the prior)."""
+    import catpose.pipeline as pipeline
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Similarity
+    from catpose.refine import SHAPE_PRIOR
+    from catpose.shapes import template
+
+    priors = []
+
+    def recording(*args, **options):
+        priors.append(options["shape_prior"])
+        return original(*args, **options)
+
+    original = pipeline.render_and_compare
+    monkeypatch.setattr(pipeline, "render_and_compare", recording)
+    stage, _ = stage_and_crops
+    estimator = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "rc")
+    for category, x, cut in (("bottle", 0.0, False), ("bottle", -0.3, True), ("can", -0.3, True)):
+        truth = Similarity(torch.tensor(0.3, dtype=torch.float64), UPRIGHT.double(),
+                           torch.tensor([x, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+        camera, observed, pixels = _ray_cast_observation(template(category), truth)
+        rows, cols = torch.nonzero(pixels.mask, as_tuple=True)
+        rows, cols = rows + pixels.y0, cols + pixels.x0  # in the image
+        assert (int(cols.min()) == 0) is cut
+        assert int(rows.min()) > 0 and int(rows.max()) < 95 and int(cols.max()) < 127
+        for images in (pixels, None):
+            estimator.estimate_points(observed, camera, category, seed=0, pixels=images)
+            assert priors.pop() == (SHAPE_PRIOR.get(category, 0.0) if cut else 0.0)
+    assert SHAPE_PRIOR["bottle"] > 0 and "can" not in SHAPE_PRIOR

@@ -5,7 +5,8 @@ evaluation).
 - :func:`refine_with_icp` (``refine="icp"``): scaled ICP of the posed mesh's visible points.
 - :func:`select_hypothesis` (``refine="select"``): ICP from the network's pose and its
   turns about the object's up axis, the most render-consistent kept; for mugs the turn
-  that points the handle at the observed one (:func:`find_handle`).
+  that points the handle at the observed one (:func:`find_handle`); bottles at the
+  network's scale (:data:`NETWORK_SCALE`).
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
   differentiable renderer, and on the mesh's stretch along its axes (:data:`STRETCH`,
   :func:`stretched_shape`) and its movable part (:data:`PARTS`: the laptop's lid, the
@@ -30,16 +31,18 @@ from catpose.refine.hypotheses import (
     select_hypothesis,
     turned,
 )
-from catpose.refine.icp import ICP_PASSES, refine_with_icp
+from catpose.refine.icp import ICP_PASSES, NETWORK_SCALE, refine_with_icp
 from catpose.refine.pixels import (
     PixelObservation,
     WindowObservation,
     observation_in_window,
     pixel_observation,
     points_observation,
+    touches_image_border,
 )
 from catpose.refine.render_compare import (
     PARTS,
+    SHAPE_PRIOR,
     STRETCH,
     STRETCH_MODES,
     PixelLoss,
@@ -58,11 +61,13 @@ __all__ = [
     "HANDLE_CATEGORIES",
     "Handle",
     "ICP_PASSES",
+    "NETWORK_SCALE",
     "PARTS",
     "PixelLoss",
     "PixelObservation",
     "RefineResult",
     "SCORE_TOLERANCE",
+    "SHAPE_PRIOR",
     "STRETCH",
     "STRETCH_MODES",
     "SUPPORT_THRESHOLD",
@@ -82,6 +87,7 @@ __all__ = [
     "silhouette_overlap",
     "stretched_shape",
     "support_plane",
+    "touches_image_border",
     "turned",
     "upright",
     "visible_points",

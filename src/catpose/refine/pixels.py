@@ -25,6 +25,7 @@ __all__ = [
     "pixel_observation",
     "points_observation",
     "observation_in_window",
+    "touches_image_border",
 ]
 
 
@@ -164,3 +165,23 @@ def observation_in_window(
     front = torch.where(torch.isinf(front), 0.0, front)
     known = blocks(inside * torch.clamp(mask + has_depth, max=1)).mean(-1)
     return WindowObservation(instance, mean_depth, front, known)
+
+
+def touches_image_border(observation: PixelObservation, intrinsics: Intrinsics) -> bool:
+    """Whether the instance mask reaches an edge of the image: the object may go on
+    beyond it, and what lies there is not observed.
+
+    Args:
+        observation: The instance's images (:func:`pixel_observation` or
+            :func:`points_observation`), cropped from an image of ``intrinsics``' size.
+        intrinsics: The camera (its ``width`` and ``height`` are the image's).
+    """
+    mask = observation.mask
+    h, w = mask.shape
+    x0, y0 = observation.x0, observation.y0
+    return bool(
+        (x0 <= 0 and mask[:, 0].any())
+        or (y0 <= 0 and mask[0].any())
+        or (x0 + w >= intrinsics.width and mask[:, -1].any())
+        or (y0 + h >= intrinsics.height and mask[-1].any())
+    )

@@ -49,6 +49,7 @@ __all__ = [
     "DEPTH_SCALE",
     "OCCLUSION_MARGIN",
     "PARTS",
+    "SHAPE_PRIOR",
     "STRETCH",
     "STRETCH_MODES",
     "PixelLoss",
@@ -131,6 +132,25 @@ observed points' one-sided Chamfer distance to the moved mesh (10 deg / 5 cm 67.
 fits missed by 0.23 of the body's width on average and its CD rose 6.19 -> 7.44; without
 the stretch and at a step of 0.05, CD 6.40 and 5 deg / 5 cm 74.1 -> 59.4: seen from the
 front a longer lens and a nearer camera render alike)."""
+
+
+SHAPE_PRIOR: dict[str, float] = {"bottle": 1.0, "camera": 1.0, "laptop": 1.0}
+"""Weight of render-and-compare's shape prior per category (the others: none), applied
+where the instance's mask reaches the image border (:func:`catpose.refine.
+touches_image_border`; :class:`catpose.pipeline.PoseEstimator`): the objective gains the
+weight times the sum of the stretch factors' squared logarithms and the squared motion
+of the part as a fraction of its range, so that what the image does not show stays the
+template's. Cut by the border, a bottle's height is not observed (render-and-compare
+shrank it to end where the image ends), nor a laptop's lid or a camera's depth. Measured
+with the demo model on the development sets of :data:`catpose.refine.NETWORK_SCALE`
+(demo-spec 414 / 139 instances, tabletop-spec 93), with the bottles' rigid hypotheses,
+without -> with it: bottles' shape Chamfer distance (x1e-3) 2.37 -> 2.14, 1.11 -> 1.18
+and 2.86 -> 2.25 (those cut by the border: 3.67 -> 2.80 of 17, 3.53 -> 2.26 of 10 on
+the first and third; weight 4: 3.13 and 2.76), their IoU75 59.8 -> 58.2 on the first;
+laptops 2.30 -> 2.23 (IoU75 57.4 -> 60.3) and 1.54 -> 1.36; cameras 5.89 -> 5.77 and
+5.42 -> 5.15. Not for cans and bowls, whose round outline still shows their proportions
+when cut: with the prior, bowls 1.05 -> 1.07, 0.90 -> 1.06 and 0.97 -> 1.06 (5 deg / 5 cm
+90.1 -> 81.8 on the third), cans 1.19 -> 1.44 on the third."""
 
 
 class PixelLoss(NamedTuple):
@@ -265,6 +285,7 @@ def render_and_compare(
     stretch_lr: float = 0.02,
     part: TemplatePart | None = None,
     part_lr: float = 0.02,
+    shape_prior: float = 0.0,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -295,6 +316,10 @@ def render_and_compare(
             the part's range.
         part_lr: Its step size (radians per step for a turn, factor per step for an
             extension, family units per step for a slide, taper per step).
+        shape_prior: Weight of a prior toward the unmoved, unstretched mesh: the
+            objective gains it times the sum of the stretch factors' squared logs and
+            the part's squared motion as a fraction of its range (:data:`SHAPE_PRIOR`;
+            0: none).
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
@@ -382,6 +407,8 @@ def render_and_compare(
             frame = candidate if factors is None else Affine.stretched(candidate, factors)
             shape = vertices if motion is None else part.move(vertices, motion)
             loss, out = objective(shape, frame, seed + step)
+            if shape_prior > 0 and (factors is not None or motion is not None):
+                loss = loss + shape_prior * _shape_penalty(factors, motion, part)
             if in_window is not None and step == 1:
                 start_overlap = silhouette_overlap(out, in_window)
             value = float(loss.detach())
@@ -406,6 +433,19 @@ def render_and_compare(
             start_overlap if best_render is None else silhouette_overlap(best_render, in_window)
         )
     return RefineResult(best_pose, losses, step, overlap, start_overlap, best_stretch, best_motion)
+
+
+def _shape_penalty(
+    factors: torch.Tensor | None, motion: torch.Tensor | None, part: TemplatePart | None
+) -> torch.Tensor:
+    """The shape prior's penalty: squared log stretch factors plus the part's squared
+    motion from rest as a fraction of its range (0 for what is not fitted)."""
+    penalty = torch.zeros((), dtype=torch.float64)
+    if factors is not None:
+        penalty = penalty + (torch.log(factors) ** 2).sum()
+    if motion is not None:
+        penalty = penalty + ((motion - part.at_rest) / (part.high - part.low)) ** 2
+    return penalty
 
 
 def stretched_shape(pose: Similarity, mesh, stretch: torch.Tensor):
