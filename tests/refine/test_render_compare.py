@@ -374,6 +374,8 @@ def test_refinement_fits_the_templates_movable_part(category, parameter, value, 
     [
         ({"stretch": "sideways"}, "stretch must be one of"),
         ({"part": "laptop"}, "laptop part: vertices must be"),
+        ({"shape_prior": -1.0}, "shape_prior must be a weight >= 0"),
+        ({"shape_prior": float("nan")}, "shape_prior must be a weight >= 0"),
     ],  # fmt: skip
 )
 def test_refinement_refuses_an_unknown_stretch_or_a_part_of_another_topology(options, message):

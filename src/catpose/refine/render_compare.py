@@ -323,12 +323,15 @@ def render_and_compare(
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
+            ``shape_prior`` is negative or NaN;
             ``mesh`` does not have ``part``'s template's vertex count.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
     if stretch not in STRETCH_MODES:
         raise InputError(f"stretch must be one of {STRETCH_MODES}, got {stretch!r}")
+    if not shape_prior >= 0:
+        raise InputError(f"shape_prior must be a weight >= 0, got {shape_prior}")
     pose = pose.to(torch.float64)
     observed = observed.double()
     renderer, camera, window = crop_renderer.prepare(observed)
