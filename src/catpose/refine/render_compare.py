@@ -88,8 +88,13 @@ without -> with these stretches: IoU75 52.0 -> 65.9 and 29.4 -> 39.2 (mAP %), Io
 Chamfer distance (x1e-3) 2.86 -> 2.35 and 3.45 -> 2.80; cans alone IoU75 35.6 -> 86.3 on
 the first. Laptops get none: their shapes differ by the lid's opening angle, which a
 stretch cannot follow (stretched, their CD rose). Mugs get none: the radial stretch also
-stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 cm. The
-refinement takes about 12 % longer with the stretch (more steps before it stops)."""
+stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 cm
+(re-measured 2026-12-18 with the bottles' guards on the three development sets of
+:data:`SHAPE_PRIOR`: mugs' shape CD 2.50 -> 2.20, 1.37 -> 1.15, 1.95 -> 1.49 and IoU75
+21.5 -> 35.7, 36.0 -> 44.8, 26.1 -> 56.6, but 10 deg / 5 cm 58.6 -> 58.9, 53.6 -> 51.6,
+59.4 -> 54.9 and the score's AUC over all categories 0.90 -> 0.89, 0.88 -> 0.84,
+0.88 -> 0.85: still not adopted). The refinement takes about 12 % longer with the
+stretch (more steps before it stops)."""
 
 
 PARTS = ("laptop", "bottle", "bowl")
