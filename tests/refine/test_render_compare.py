@@ -266,6 +266,23 @@ def _normalised(vertices: torch.Tensor) -> torch.Tensor:
     return (vertices - (low + high) / 2) / (high - low).norm()
 
 
+def _stretched_can():
+    """The can template, its true pose (:func:`_case`), the true shape (the template 1.15x
+    wider and 0.87x as tall, renormalised) and its trimesh ray-cast observation: the
+    back-projected points and the pixel observation."""
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+
+    mesh = template("can")
+    truth, _, _ = _case(mesh)
+    true_stretch = torch.tensor([1.15, 0.87, 1.15], dtype=torch.float64)
+    stretched = TriangleMesh(_normalised(mesh.vertices.double() * true_stretch), mesh.faces)
+    depth, owner = _ray_cast_scene([(truth.apply(stretched.vertices), mesh.faces)])
+    mask = owner == 0
+    observed = backproject(depth, INTRINSICS, mask)
+    return mesh, truth, stretched, observed, pixel_observation(depth, mask)
+
+
 def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
     """A can 1.15x wider and 0.87x as tall as the template (its height-to-width ratio
     0.76 of the template's), observed by trimesh ray casting at a known upright pose;
@@ -277,20 +294,12 @@ def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
     renormalised shape by the returned pose puts it where the stretched pose put the
     template. Without a stretch (or a part) the result has none."""
     from catpose.geometry import Affine
-    from catpose.refine import pixel_observation, stretched_shape
+    from catpose.refine import stretched_shape
 
-    mesh = template("can")
-    truth, _, _ = _case(mesh)
-    true_stretch = torch.tensor([1.15, 0.87, 1.15], dtype=torch.float64)
-    stretched = TriangleMesh(_normalised(mesh.vertices.double() * true_stretch), mesh.faces)
-    depth, owner = _ray_cast_scene([(truth.apply(stretched.vertices), mesh.faces)])
-    mask = owner == 0
-    from catpose.geometry import backproject
-
-    observed = backproject(depth, INTRINSICS, mask)
+    mesh, truth, stretched, observed, pixels = _stretched_can()
     up = truth.rotation[:, 1]
     result = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=80,
-                                patience=10, axis=up, pixels=pixel_observation(depth, mask),
+                                patience=10, axis=up, pixels=pixels,
                                 stretch="radial", stretch_lr=0.05)  # fmt: skip
     k = result.stretch
     assert k is not None and float(k[0]) == float(k[2])
@@ -309,7 +318,7 @@ def test_refinement_with_a_radial_stretch_recovers_the_objects_proportions():
     after = _surface_chamfer(shape, stretched)
     assert after < 0.2 * before, (before, after)
     rigid = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=2,
-                               axis=up, pixels=pixel_observation(depth, mask))  # fmt: skip
+                               axis=up, pixels=pixels)  # fmt: skip
     assert rigid.stretch is None and rigid.part is None
 
 
@@ -395,21 +404,12 @@ def test_a_shape_prior_keeps_the_stretch_at_rest():
     from the true pose with a strong shape prior: the fitted stretch stays within 1 % of
     none, where without the prior it follows the can's proportions (its width-to-height
     ratio above 1.1)."""
-    from catpose.geometry import backproject
-    from catpose.refine import pixel_observation
-
-    mesh = template("can")
-    truth, _, _ = _case(mesh)
-    true_stretch = torch.tensor([1.15, 0.87, 1.15], dtype=torch.float64)
-    stretched = TriangleMesh(_normalised(mesh.vertices.double() * true_stretch), mesh.faces)
-    depth, owner = _ray_cast_scene([(truth.apply(stretched.vertices), mesh.faces)])
-    mask = owner == 0
-    observed, up = backproject(depth, INTRINSICS, mask), truth.rotation[:, 1]
-    held = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=40,
-                              patience=10, axis=up, pixels=pixel_observation(depth, mask),
-                              stretch="radial", stretch_lr=0.05, shape_prior=100.0)  # fmt: skip
+    mesh, truth, _, observed, pixels = _stretched_can()
+    options = dict(iterations=40, patience=10, axis=truth.rotation[:, 1], pixels=pixels,
+                   stretch="radial", stretch_lr=0.05)  # fmt: skip
+    held = render_and_compare(
+        truth, mesh, observed, _crops("mitsuba"), shape_prior=100.0, **options
+    )
     assert float(held.stretch.log().abs().max()) < 0.01, held.stretch
-    free = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=40,
-                              patience=10, axis=up, pixels=pixel_observation(depth, mask),
-                              stretch="radial", stretch_lr=0.05)  # fmt: skip
+    free = render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)
     assert float(free.stretch[0] / free.stretch[1]) > 1.1, free.stretch

@@ -159,16 +159,22 @@ def _ray_cast(vertices: torch.Tensor, faces: torch.Tensor, camera):
     return depth, owner == 0
 
 
-def _select_rc_and_partless(stage, instance, truth, category: str):
-    """``instance`` (a normalised mesh) placed by ``truth`` and ray cast by trimesh into a
-    128x96 camera, then estimated from that observation: ``select``'s deformed mesh
-    vertices, ``rc``'s result and ``rc``'s with ``parts=False``."""
+def _ray_cast_observation(instance, truth):
+    """``instance`` placed by ``truth``, ray cast by trimesh into the 128x96 camera: the
+    camera, the observed points and the pixel observation."""
     from catpose.geometry import Intrinsics, backproject
     from catpose.refine import pixel_observation
 
     camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
     depth, mask = _ray_cast(truth.apply(instance.vertices.double()), instance.faces, camera)
-    observed, pixels = backproject(depth, camera, mask), pixel_observation(depth, mask)
+    return camera, backproject(depth, camera, mask), pixel_observation(depth, mask)
+
+
+def _select_rc_and_partless(stage, instance, truth, category: str):
+    """``instance`` (a normalised mesh) placed by ``truth`` and ray cast by trimesh into a
+    128x96 camera, then estimated from that observation: ``select``'s deformed mesh
+    vertices, ``rc``'s result and ``rc``'s with ``parts=False``."""
+    camera, observed, pixels = _ray_cast_observation(instance, truth)
 
     def estimate(refine, **options):
         estimator = PoseEstimator(
@@ -294,17 +300,6 @@ def test_rc_tapers_a_bowl_and_reports_no_part_parameter(stage_and_crops):
     assert residual(reported[:, 1], y, ones) < 1e-6
     untapered = partless.mesh.vertices.double().numpy()
     assert residual(untapered[:, 0], x, ones) < 1e-6
-
-
-def _ray_cast_observation(instance, truth):
-    """``instance`` placed by ``truth``, ray cast by trimesh into the 128x96 camera: the
-    camera, the observed points and the pixel observation."""
-    from catpose.geometry import Intrinsics, backproject
-    from catpose.refine import pixel_observation
-
-    camera = Intrinsics(150.0, 148.0, 63.3, 47.6, 128, 96)
-    depth, mask = _ray_cast(truth.apply(instance.vertices.double()), instance.faces, camera)
-    return camera, backproject(depth, camera, mask), pixel_observation(depth, mask)
 
 
 @pytest.mark.parametrize("category, rigid", [("bottle", True), ("can", False)])
