@@ -10,7 +10,7 @@ observation (:func:`catpose.refine.consistency`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +20,11 @@ from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Affine, Intrinsics, Similarity, TriangleMesh, backproject
 from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
+    BOXED_PARTS,
     HANDLE_CATEGORIES,
     ICP_PASSES,
     NETWORK_SCALE,
+    PART_STEP,
     PARTS,
     SCORE_TOLERANCE,
     SHAPE_PRIOR,
@@ -413,6 +415,8 @@ class PoseEstimator:
                 part = template_part(info.name) if self.parts and info.name in PARTS else None
                 if part is not None and not _has_template_topology(tpl, info.name):
                     part = None  # another mesh (the instance-level protocol's)
+                if part is not None and info.name in BOXED_PARTS:
+                    part = replace(part, keep_box=True)
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
                 # cut by the image's border: what lies beyond keeps the template's shape
@@ -428,6 +432,7 @@ class PoseEstimator:
                         pixels=pixels,
                         stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
                         part=part,
+                        part_lr=PART_STEP.get(info.name, 0.02),
                         shape_prior=SHAPE_PRIOR.get(info.name, 0.0) if cut else 0.0,
                     )
                 refined, frame, moved = refinement.similarity, refinement.similarity, mesh

@@ -378,6 +378,53 @@ def test_refinement_fits_the_templates_movable_part(category, parameter, value, 
     assert after < 0.2 * before, (before, after)
 
 
+@pytest.mark.parametrize("keep_box", [True, False])
+def test_a_boxed_lens_is_fitted_from_the_instances_own_pose(keep_box):
+    """A camera of the family's mean but with a lens of length 0.85 (the template's: 0.5),
+    built by the family's own construction, normalised in its own bounding box (as every
+    instance's NOCS frame is) and observed by trimesh ray casting at a known pose; render-
+    and-compare from that pose of the template fits the lens. With the box kept
+    (``keep_box``: a longer lens makes the body smaller, the whole object's box stays the
+    pose's) the fitted lens length is within 0.1 of the truth, the pose's scale within 3 %
+    and its centre within 3 mm of the truth, and the moved template (renormalised) at less
+    than half the template's Chamfer distance to the true shape (trimesh sampling, scipy).
+    Without it the longer lens enlarges the whole camera: here the fit still finds the
+    lens, but only by shrinking the pose's scale below 0.95 and moving it by over 5 mm (on
+    noisy scenes, with the stretch and an early stop, such fits stopped short)."""
+    import dataclasses
+
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+    from catpose.shapes import _normalised as normalised_instance
+    from catpose.shapes.families import FAMILIES
+    from catpose.shapes.parts import template_part
+
+    mesh = template("camera")
+    part = dataclasses.replace(template_part("camera"), keep_box=keep_box)
+    truth, _, _ = _case(mesh)
+    truth = Similarity(truth.scale, truth.rotation @ torch.tensor(
+        Rotation.from_euler("y", 30, degrees=True).as_matrix()), truth.translation)  # fmt: skip
+    params = dataclasses.replace(FAMILIES["camera"].mean(), lens_length=0.85)
+    instance = normalised_instance(params.build())[0]
+    depth, owner = _ray_cast_scene([(truth.apply(instance.vertices.double()), instance.faces)])
+    mask = owner == 0
+    result = render_and_compare(truth, mesh, backproject(depth, INTRINSICS, mask),
+                                _crops("mitsuba"), iterations=80, patience=10,
+                                axis=truth.rotation[:, 1], pixels=pixel_observation(depth, mask),
+                                part=part, part_lr=0.05)  # fmt: skip
+    fitted = part.parameter_value(result.part)
+    assert abs(fitted - 0.85) < 0.1, fitted
+    scale = float(result.similarity.scale / truth.scale)
+    shift = float((result.similarity.translation - truth.translation).norm())
+    if not keep_box:  # the pose had to absorb the longer lens
+        assert scale < 0.95 and shift > 0.005, (scale, shift)
+        return
+    assert abs(scale - 1) < 0.03 and shift < 0.003, (scale, shift)
+    moved = TriangleMesh(_normalised(part.move(mesh.vertices.double(), result.part)), mesh.faces)
+    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), instance)
+    assert _surface_chamfer(moved, instance) < 0.5 * before
+
+
 @pytest.mark.parametrize(
     "options, message",
     [

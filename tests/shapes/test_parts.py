@@ -82,6 +82,28 @@ def test_the_part_moves_differentiably_and_not_at_rest(category):
     assert float((moved[movable] - vertices[movable]).norm(dim=1).min()) > 0
 
 
+@pytest.mark.parametrize("category, motion", [("camera", 1.8), ("camera", 0.3), ("laptop", 0.5)])
+def test_a_part_that_keeps_the_box_is_the_moved_mesh_renormalised_into_the_unmoved_box(
+    category, motion
+):
+    """With ``keep_box`` the moved mesh is the plain move scaled and shifted (by hand, in
+    numpy) into the unmoved mesh's bounding-box centre and diagonal; gradcheck in the
+    motion; at rest nothing moves. The mesh here is off-centre and not of unit diagonal
+    (as DeformNet's deformation of the template may be)."""
+    plain = template_part(category)
+    boxed = dataclasses.replace(plain, keep_box=True)
+    vertices = template(category).vertices.double() * 1.3 + torch.tensor([0.1, -0.2, 0.05])
+    moved = plain.move(vertices, motion).numpy()
+    low, high = vertices.numpy().min(0), vertices.numpy().max(0)
+    expected = _in_nocs(moved) * np.linalg.norm(high - low) + (low + high) / 2
+    np.testing.assert_allclose(boxed.move(vertices, motion).numpy(), expected, atol=1e-12)
+    got = boxed.move(vertices, motion).numpy()
+    assert np.linalg.norm(got.max(0) - got.min(0)) == pytest.approx(np.linalg.norm(high - low))
+    torch.testing.assert_close(boxed.move(vertices, boxed.at_rest), vertices, rtol=0, atol=1e-12)
+    value = torch.tensor(motion, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: boxed.move(vertices, x), (value,))
+
+
 def test_every_category_but_the_can_and_the_mug_has_a_movable_part():
     have = {c for c in CATEGORIES if template_part(c) is not None}
     assert have == {"laptop", "camera", "bottle", "bowl"}

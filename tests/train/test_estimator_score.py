@@ -263,6 +263,59 @@ def test_rc_fits_a_bottles_body_height_and_reports_it(stage_and_crops):
     assert partless.part is None and "part" not in partless.to_dict()
 
 
+def test_rc_fits_a_cameras_lens_with_the_box_kept_and_reports_its_length(
+    stage_and_crops, monkeypatch
+):
+    """A camera with a lens of length 0.85 (the family's own construction; the template's
+    0.5), ray cast by trimesh: ``rc`` reports a lens length within the family's range, its
+    mesh is ``select``'s deformed template with the lens extended by that length's ratio
+    to the template's, then stretched freely and renormalised (each axis of the reported
+    mesh an exact affine function of the moved mesh's, least squares), and render-and-
+    compare was given the camera's lens with its box kept (:data:`catpose.refine.
+    BOXED_PARTS`) at its step (:data:`catpose.refine.PART_STEP`); ``parts=False`` reports
+    none."""
+    import dataclasses
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    import catpose.pipeline as pipeline
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Similarity
+    from catpose.refine import BOXED_PARTS, PART_STEP
+    from catpose.shapes import _normalised
+    from catpose.shapes.families import FAMILIES
+    from catpose.shapes.parts import template_part
+
+    given = []
+
+    def recording(*args, **options):
+        given.append((options["part"], options["part_lr"]))
+        return original(*args, **options)
+
+    original = pipeline.render_and_compare
+    monkeypatch.setattr(pipeline, "render_and_compare", recording)
+    stage, _ = stage_and_crops
+    params = dataclasses.replace(FAMILIES["camera"].mean(), lens_length=0.85)
+    camera = _normalised(params.build())[0]
+    rotation = UPRIGHT @ torch.tensor(Rotation.from_euler("y", 40, degrees=True).as_matrix())
+    truth = Similarity(torch.tensor(0.3, dtype=torch.float64), rotation,
+                       torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+    deformed, result, partless = _select_rc_and_partless(stage, camera, truth, "camera")
+    assert result.part is not None and result.part[0] == "lens_length"
+    assert 0.05 <= result.part[1] <= 0.95
+    moved = template_part("camera").move(deformed, result.part[1] / 0.5).numpy()
+    reported = result.mesh.vertices.double().numpy()
+    for axis in range(3):
+        design = np.stack([moved[:, axis], np.ones(len(moved))], axis=1)
+        coefficients, *_ = np.linalg.lstsq(design, reported[:, axis], rcond=None)
+        np.testing.assert_allclose(design @ coefficients, reported[:, axis], atol=1e-6)
+    assert partless.part is None and "part" not in partless.to_dict()
+    (part, step), (no_part, _) = given  # rc's, then the partless one's (select: none)
+    assert "camera" in BOXED_PARTS and part.keep_box and part.category == "camera"
+    assert step == PART_STEP["camera"] and no_part is None
+
+
 def test_rc_tapers_a_bowl_and_reports_no_part_parameter(stage_and_crops):
     """A bowl narrower at its base (base radius 0.25; the template's 0.435; the family's
     own construction), ray cast by trimesh at an upright pose: ``rc``'s mesh is

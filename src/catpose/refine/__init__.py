@@ -41,6 +41,8 @@ from catpose.refine.pixels import (
     touches_image_border,
 )
 from catpose.refine.render_compare import (
+    BOXED_PARTS,
+    PART_STEP,
     PARTS,
     SHAPE_PRIOR,
     STRETCH,
@@ -56,6 +58,8 @@ from catpose.refine.support import SUPPORT_THRESHOLD, support_plane, upright
 from catpose.refine.visibility import visible_points
 
 __all__ = [
+    "BOXED_PARTS",
+    "PART_STEP",
     "Consistency",
     "DEFAULT_TOLERANCE",
     "HANDLE_CATEGORIES",

@@ -46,9 +46,11 @@ from catpose.render.base import RenderOutput
 from catpose.shapes.parts import TemplatePart
 
 __all__ = [
+    "BOXED_PARTS",
     "DEPTH_SCALE",
     "OCCLUSION_MARGIN",
     "PARTS",
+    "PART_STEP",
     "SHAPE_PRIOR",
     "STRETCH",
     "STRETCH_MODES",
@@ -97,11 +99,12 @@ stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 c
 stretch (more steps before it stops)."""
 
 
-PARTS = ("laptop", "bottle", "bowl")
+PARTS = ("laptop", "bottle", "bowl", "camera")
 """The categories whose template's movable part (:func:`catpose.shapes.parts.template_part`)
 render-and-compare fits in :class:`catpose.pipeline.PoseEstimator`: the laptop's lid
 angle, the bottle's body height (its shoulder sliding up the axis; with the bottle's
-radial stretch) and the bowl's taper (with its radial stretch). The bowl's, measured on
+radial stretch), the bowl's taper (with its radial stretch) and the camera's lens length
+(with its free stretch; the box kept, :data:`BOXED_PARTS`). The bowl's, measured on
 the development sets below with that day's demo model, without -> with it: bowls'
 shape Chamfer distance (x1e-3) 1.47 -> 0.90 and 1.30 -> 0.97 (template 1.48 and 1.49),
 their IoU / angle metrics the same (5 deg / 2 cm 94.8 -> 100 on the first); all
@@ -133,10 +136,41 @@ of 0.04 rad (the second set's laptops at 10 deg / 5 cm 67.4 -> 62.0, the first's
 78.1 -> 73.5); starting the lid from the best of five angles over its range by the
 objective at the starting pose (mean angle error 7.7 -> 10.1 deg), or of 17 by the
 observed points' one-sided Chamfer distance to the moved mesh (10 deg / 5 cm 67.4 ->
-60.3 on the second set); the camera's lens length (with the camera's free stretch its
+60.3 on the second set). The camera's lens length (its factor, the box kept:
+:data:`BOXED_PARTS`, where it is measured) was not adopted before the box was kept: with the camera's free stretch its
 fits missed by 0.23 of the body's width on average and its CD rose 6.19 -> 7.44; without
-the stretch and at a step of 0.05, CD 6.40 and 5 deg / 5 cm 74.1 -> 59.4: seen from the
-front a longer lens and a nearer camera render alike)."""
+the stretch and at a step of 0.05, CD 6.40 and 5 deg / 5 cm 74.1 -> 59.4."""
+
+
+BOXED_PARTS = ("camera",)
+"""The categories of :data:`PARTS` whose part motion keeps the mesh's bounding box
+(:attr:`catpose.shapes.parts.TemplatePart.keep_box`) in
+:class:`catpose.pipeline.PoseEstimator`: the camera's lens. The pose's scale and centre
+are the whole object's (the network's and ICP's box); extending the lens without it makes
+the whole camera larger and moves its centre, so the fit must undo both with the pose,
+and it did not. Scanned at the true pose (``scripts/diagnostics/rc_from_true_pose.py``'s
+development set of 139 instances, 25 cameras), the per-pixel objective falls steadily
+toward the true lens length only with the box kept; render-and-compare from the true
+pose with the free stretch reached 0.88 of the template's Chamfer distance, with the
+lens too 1.13 without the box and 0.68 with it (0.61 at the step :data:`PART_STEP`).
+With the demo model on the development sets of :data:`NETWORK_SCALE`'s measurements
+(demo-spec 414 and 139 instances, tabletop-spec 93), Ours+rc without -> with the
+camera's boxed lens: cameras' shape CD (x1e-3) 5.77 -> 4.41, 5.31 -> 3.89 and
+5.15 -> 4.09 (templates 5.60, 4.95, 5.80), their IoU75 25.9 -> 38.4, 33.1 -> 46.9 and
+19.2 -> 41.8, 5 deg / 5 cm 66.3 -> 74.3, 64.5 -> 65.4 and 74.1 -> 82.7, 10 deg / 5 cm
+82.0 -> 85.1, 79.2 -> 68.8 and 81.4 -> 82.7 (on the second, two cameras of 25 moved just
+outside: 9.6 -> 10.5 deg, 4.4 -> 5.2 cm); all categories' CD 2.51 -> 2.28, 1.95 -> 1.72
+and 2.15 -> 1.97. A camera's refinement takes 0.39 -> 0.48 s (its BVH rebuilt every
+step). Not adopted: the box kept for the bowl's taper (bowls' CD 1.05 -> 1.04,
+0.90 -> 1.00, 0.97 -> 0.87) or the laptop's lid (2.23 -> 2.73, 0.93 -> 1.42,
+1.36 -> 1.39); the bottle's slide keeps its box by itself."""
+
+PART_STEP: dict[str, float] = {"camera": 0.05}
+"""Render-and-compare's step size of the part motion per category of :data:`PARTS` (the
+others: ``render_and_compare``'s default ``part_lr``, 0.02). The camera's lens factor
+runs over 0.1-1.9: at 0.02 per step its fits stopped after a few steps at 1.1-1.2 while
+the held-out cameras' lenses are 1-1.9 times the template's. A step of 0.1: cameras' CD
+4.25, 4.15 and 3.94 on the three sets above (against 4.41, 3.89, 4.09 at 0.05)."""
 
 
 SHAPE_PRIOR: dict[str, float] = {"bottle": 1.0, "camera": 1.0, "laptop": 1.0}

@@ -50,6 +50,10 @@ class TemplatePart:
             motion that follows no parameter).
         unit: NOCS length of one unit of the family's own coordinates (a slide's value
             and :attr:`motion`'s ``stops`` are in the latter).
+        keep_box: :meth:`move` scales and shifts the moved mesh back to the unmoved
+            mesh's bounding-box centre and diagonal, so that a pose's scale and
+            translation stay the whole object's (a longer lens makes the camera's body
+            smaller, not the camera larger). Set it with ``dataclasses.replace``.
     """
 
     category: str
@@ -59,6 +63,7 @@ class TemplatePart:
     axis: torch.Tensor
     mean: float
     unit: float
+    keep_box: bool = False
 
     @property
     def kind(self) -> str:
@@ -87,7 +92,9 @@ class TemplatePart:
                 fraction of it (:attr:`at_rest` leaves the mesh as it is).
 
         Returns:
-            ``(V, 3)`` the moved vertices (the others unchanged).
+            ``(V, 3)`` the moved vertices (the others unchanged; with :attr:`keep_box`
+            all of them scaled and shifted into the unmoved mesh's box centre and
+            diagonal).
 
         Raises:
             InputError: ``vertices`` is not ``(V, 3)`` with the template's ``V``.
@@ -119,7 +126,13 @@ class TemplatePart:
             radial = relative - along[:, None] * axis
             factor = 1 + value * (along / (self.motion.stops[0] * self.unit) - 0.5)
             moved = origin + along[:, None] * axis + factor[:, None] * radial
-        return torch.where(self.mask[:, None], moved, vertices)
+        moved = torch.where(self.mask[:, None], moved, vertices)
+        if not self.keep_box:
+            return moved
+        low, high = vertices.amin(0), vertices.amax(0)
+        moved_low, moved_high = moved.amin(0), moved.amax(0)
+        factor = (high - low).norm() / (moved_high - moved_low).norm()
+        return (moved - (moved_low + moved_high) / 2) * factor + (low + high) / 2
 
     def parameter_value(self, value: float) -> float:
         """The family parameter (e.g. ``lid_angle_deg``) of the template moved by
