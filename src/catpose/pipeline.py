@@ -203,7 +203,8 @@ class PoseEstimator:
             and size are the stretched ones); False refines the pose only.
         parts: With ``refine="rc"``, also fit the motion of the template's movable part
             for the categories of :data:`catpose.refine.PARTS` (the laptop's lid angle,
-            the bottle's body height, the bowl's taper:
+            the bottle's body height, the bowl's taper, the camera's lens length with the
+            mesh's box kept, :data:`catpose.refine.BOXED_PARTS`:
             :func:`catpose.shapes.parts.template_part`); the reported mesh is the moved
             one and :attr:`PoseResult.part` its parameter.
 

@@ -68,9 +68,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "(the default, the best measured: select's pick refined through the model's "
         "differentiable renderer on a per-pixel depth and silhouette comparison that skips "
         "occluded pixels, fitting the shape's stretch along its axes for bottles, bowls, cans "
-        "and cameras, the laptop's lid angle, the bottle's body height and the bowl's taper too "
-        "(reported as part: lid_angle_deg, body_height as a fraction of the bottle's height; "
-        "the taper is in the mesh only); about 2x "
+        "and cameras, the laptop's lid angle, the bottle's body height, the bowl's taper and the "
+        "camera's lens length too (reported as part: lid_angle_deg, body_height as a fraction "
+        "of the bottle's height, lens_length in body widths; the taper is in the mesh only); "
+        "about 2x "
         "select's time)",
     )
     parser.add_argument(
@@ -79,8 +80,8 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--no-parts", action="store_true",
-        help="with --refine rc, do not fit the laptop's lid angle, the bottle's body height or "
-        "the bowl's taper "
+        help="with --refine rc, do not fit the laptop's lid angle, the bottle's body height, "
+        "the bowl's taper or the camera's lens length "
         "(keep the deformed template's)",
     )  # fmt: skip
     parser.add_argument(

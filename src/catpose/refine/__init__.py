@@ -10,7 +10,8 @@ evaluation).
 - :func:`render_and_compare` (``refine="rc"``): Adam on a similarity correction through a
   differentiable renderer, and on the mesh's stretch along its axes (:data:`STRETCH`,
   :func:`stretched_shape`) and its movable part (:data:`PARTS`: the laptop's lid, the
-  bottle's shoulder, the bowl's taper).
+  bottle's shoulder, the bowl's taper, the camera's lens with the mesh's box kept,
+  :data:`BOXED_PARTS`).
 - :func:`support_plane`, :func:`upright`: the table's normal as the objects' up axis;
   with it, both refinements start upright and rotate only about it.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).

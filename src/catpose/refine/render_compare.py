@@ -27,7 +27,9 @@ With ``part`` (a template's movable part, :func:`catpose.shapes.parts.template_p
 laptop's lid, the camera's lens, the bottle's shoulder, the bowl's taper) the part's
 motion is fitted as well: the mesh's vertices move every step, so the renderer rebuilds
 its BVH each step (about 1.1-1.2 us per face on this project's VM: 1.3 ms for the
-laptop, 2.5 for the bottle, 3.2 for the bowl).
+laptop and the camera, 2.5 for the bottle, 3.2 for the bowl). A part of
+:data:`BOXED_PARTS` moves within the mesh's bounding box
+(:attr:`catpose.shapes.parts.TemplatePart.keep_box`).
 """
 
 from __future__ import annotations
