@@ -460,7 +460,7 @@ class PoseEstimator:
                     if refinement.part is not None and part.motion.parameter is not None:
                         fitted_part = (
                             part.motion.parameter,
-                            part.parameter_value(refinement.part),
+                            part.parameter_value(refinement.part, refinement.stretch),
                         )
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)

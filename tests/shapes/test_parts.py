@@ -104,6 +104,18 @@ def test_a_part_that_keeps_the_box_is_the_moved_mesh_renormalised_into_the_unmov
     assert torch.autograd.gradcheck(lambda x: boxed.move(vertices, x), (value,))
 
 
+def test_a_stretch_scales_an_extensions_parameter_by_its_factors_along_the_part_and_x():
+    """Hand-worked: the template camera's lens (0.5 body widths) extended 1.6x and the mesh
+    then stretched by (1.1, 0.9, 1.2) has a lens of 0.5 * 1.6 * 1.2 / 1.1 body widths (the
+    lens runs along z, the width along x); the laptop's lid angle ignores a stretch."""
+    stretch = torch.tensor([1.1, 0.9, 1.2])
+    camera = template_part("camera")
+    assert camera.parameter_value(1.6) == pytest.approx(0.8)
+    assert camera.parameter_value(1.6, stretch) == pytest.approx(0.5 * 1.6 * 1.2 / 1.1)
+    laptop = template_part("laptop")
+    assert laptop.parameter_value(0.2, stretch) == laptop.parameter_value(0.2)
+
+
 def test_every_category_but_the_can_and_the_mug_has_a_movable_part():
     have = {c for c in CATEGORIES if template_part(c) is not None}
     assert have == {"laptop", "camera", "bottle", "bowl"}

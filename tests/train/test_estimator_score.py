@@ -267,16 +267,18 @@ def test_rc_fits_a_cameras_lens_with_the_box_kept_and_reports_its_length(
     stage_and_crops, monkeypatch
 ):
     """A camera with a lens of length 0.85 (the family's own construction; the template's
-    0.5), ray cast by trimesh: ``rc`` reports a lens length within the family's range, its
-    mesh is ``select``'s deformed template with the lens extended by that length's ratio
-    to the template's, then stretched freely and renormalised (each axis of the reported
-    mesh an exact affine function of the moved mesh's, least squares), and render-and-
+    0.5), ray cast by trimesh: ``rc``'s mesh is ``select``'s deformed template with the
+    lens extended by one factor, then stretched freely and renormalised (each axis of the
+    reported mesh an exact affine function of the moved mesh's: least squares, the factor
+    found by a bounded scalar search), the reported lens length is the template's times
+    that factor times the stretch of z over that of x (those affine gains), and render-and-
     compare was given the camera's lens with its box kept (:data:`catpose.refine.
     BOXED_PARTS`) at its step (:data:`catpose.refine.PART_STEP`); ``parts=False`` reports
     none."""
     import dataclasses
 
     import numpy as np
+    from scipy.optimize import minimize_scalar
     from scipy.spatial.transform import Rotation
 
     import catpose.pipeline as pipeline
@@ -303,13 +305,28 @@ def test_rc_fits_a_cameras_lens_with_the_box_kept_and_reports_its_length(
                        torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
     deformed, result, partless = _select_rc_and_partless(stage, camera, truth, "camera")
     assert result.part is not None and result.part[0] == "lens_length"
-    assert 0.05 <= result.part[1] <= 0.95
-    moved = template_part("camera").move(deformed, result.part[1] / 0.5).numpy()
     reported = result.mesh.vertices.double().numpy()
-    for axis in range(3):
-        design = np.stack([moved[:, axis], np.ones(len(moved))], axis=1)
-        coefficients, *_ = np.linalg.lstsq(design, reported[:, axis], rcond=None)
-        np.testing.assert_allclose(design @ coefficients, reported[:, axis], atol=1e-6)
+
+    def fit(factor: float) -> tuple[float, np.ndarray]:
+        """Worst residual and gains of the per-axis affine fit of the reported mesh to
+        the deformed template with its lens extended by ``factor``."""
+        moved = template_part("camera").move(deformed, factor).numpy()
+        worst, gains = 0.0, []
+        for axis in range(3):
+            design = np.stack([moved[:, axis], np.ones(len(moved))], axis=1)
+            coefficients, *_ = np.linalg.lstsq(design, reported[:, axis], rcond=None)
+            worst = max(worst, float(np.abs(design @ coefficients - reported[:, axis]).max()))
+            gains.append(coefficients[0])
+        return worst, np.array(gains)
+
+    factor = minimize_scalar(lambda f: fit(f)[0], bounds=(0.1, 1.9), method="bounded",
+                             options={"xatol": 1e-9}).x  # fmt: skip
+    worst, gains = fit(factor)
+    assert worst < 1e-5, worst  # the lens extended by one factor, then stretched
+    # in body widths: the template's 0.5 times the factor, the lens (z) and the body's
+    # width (x) each scaled by its stretch
+    assert result.part[1] == pytest.approx(0.5 * factor * gains[2] / gains[0], rel=1e-4)
+    assert 0.05 <= result.part[1] <= 2.0
     assert partless.part is None and "part" not in partless.to_dict()
     (part, step), (no_part, _) = given  # rc's, then the partless one's (select: none)
     assert "camera" in BOXED_PARTS and part.keep_box and part.category == "camera"

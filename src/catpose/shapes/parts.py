@@ -134,10 +134,25 @@ class TemplatePart:
         factor = (high - low).norm() / (moved_high - moved_low).norm()
         return (moved - (moved_low + moved_high) / 2) * factor + (low + high) / 2
 
-    def parameter_value(self, value: float) -> float:
+    def parameter_value(self, value: float, stretch: torch.Tensor | None = None) -> float:
         """The family parameter (e.g. ``lid_angle_deg``) of the template moved by
-        ``value``."""
-        return self.motion.parameter_value(self.mean, float(value))
+        ``value``.
+
+        Args:
+            value: The motion (:meth:`move`).
+            stretch: ``(3,)`` factors the moved mesh was then stretched by along its own
+                axes (:func:`catpose.refine.stretched_shape`), or None. An extension's
+                parameter is a length along :attr:`axis` in the family's unit, which
+                runs along x (the camera's body width): the stretch scales it by the
+                ratio of its factors along the two. The other kinds' parameters are
+                angles or fractions a stretch of their families leaves (a laptop is not
+                stretched; a bottle's radial stretch keeps its heights' fractions).
+        """
+        parameter = self.motion.parameter_value(self.mean, float(value))
+        if stretch is None or self.kind != "extend":
+            return parameter
+        stretch = stretch.double()
+        return parameter * float(stretch @ self.axis.abs()) / float(stretch[0])
 
 
 @cache
