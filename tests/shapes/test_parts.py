@@ -96,8 +96,8 @@ def test_a_part_that_keeps_the_box_is_the_moved_mesh_renormalised_into_the_unmov
     moved = plain.move(vertices, motion).numpy()
     low, high = vertices.numpy().min(0), vertices.numpy().max(0)
     expected = _in_nocs(moved) * np.linalg.norm(high - low) + (low + high) / 2
-    np.testing.assert_allclose(boxed.move(vertices, motion).numpy(), expected, atol=1e-12)
     got = boxed.move(vertices, motion).numpy()
+    np.testing.assert_allclose(got, expected, atol=1e-12)
     assert np.linalg.norm(got.max(0) - got.min(0)) == pytest.approx(np.linalg.norm(high - low))
     torch.testing.assert_close(boxed.move(vertices, boxed.at_rest), vertices, rtol=0, atol=1e-12)
     value = torch.tensor(motion, dtype=torch.float64, requires_grad=True)

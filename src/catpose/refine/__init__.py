@@ -60,7 +60,6 @@ from catpose.refine.visibility import visible_points
 
 __all__ = [
     "BOXED_PARTS",
-    "PART_STEP",
     "Consistency",
     "DEFAULT_TOLERANCE",
     "HANDLE_CATEGORIES",
@@ -68,6 +67,7 @@ __all__ = [
     "ICP_PASSES",
     "NETWORK_SCALE",
     "PARTS",
+    "PART_STEP",
     "PixelLoss",
     "PixelObservation",
     "RefineResult",

@@ -138,8 +138,8 @@ of 0.04 rad (the second set's laptops at 10 deg / 5 cm 67.4 -> 62.0, the first's
 78.1 -> 73.5); starting the lid from the best of five angles over its range by the
 objective at the starting pose (mean angle error 7.7 -> 10.1 deg), or of 17 by the
 observed points' one-sided Chamfer distance to the moved mesh (10 deg / 5 cm 67.4 ->
-60.3 on the second set). The camera's lens length (its factor, the box kept:
-:data:`BOXED_PARTS`, where it is measured) was not adopted before the box was kept: with the camera's free stretch its
+60.3 on the second set). The camera's lens length (measured at :data:`BOXED_PARTS`)
+was not adopted before its part kept the mesh's box: with the camera's free stretch its
 fits missed by 0.23 of the body's width on average and its CD rose 6.19 -> 7.44; without
 the stretch and at a step of 0.05, CD 6.40 and 5 deg / 5 cm 74.1 -> 59.4."""
 
@@ -150,11 +150,12 @@ BOXED_PARTS = ("camera",)
 :class:`catpose.pipeline.PoseEstimator`: the camera's lens. The pose's scale and centre
 are the whole object's (the network's and ICP's box); extending the lens without it makes
 the whole camera larger and moves its centre, so the fit must undo both with the pose,
-and it did not. Scanned at the true pose (``scripts/diagnostics/rc_from_true_pose.py``'s
-development set of 139 instances, 25 cameras), the per-pixel objective falls steadily
-toward the true lens length only with the box kept; render-and-compare from the true
-pose with the free stretch reached 0.88 of the template's Chamfer distance, with the
-lens too 1.13 without the box and 0.68 with it (0.61 at the step :data:`PART_STEP`).
+and it did not. Scanned at the true pose (three held-out cameras of the 139-instance
+development set below), the per-pixel objective falls steadily toward the true lens
+length only with the box kept; render-and-compare from the true pose
+(``scripts/diagnostics/rc_from_true_pose.py``, that set's 25 cameras) with the free
+stretch reached 0.88 of the template's Chamfer distance, with the lens too 1.13 without
+the box and 0.68 with it (0.61-0.62 at the step of :data:`PART_STEP`).
 With the demo model on the development sets of :data:`NETWORK_SCALE`'s measurements
 (demo-spec 414 and 139 instances, tabletop-spec 93), Ours+rc without -> with the
 camera's boxed lens: cameras' shape CD (x1e-3) 5.77 -> 4.41, 5.31 -> 3.89 and
