@@ -90,6 +90,21 @@ def test_the_handle_turn_recovers_the_pose_of_a_mug_with_another_handle(
     assert _degrees(aligned, truth) < 10.0
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("too_large", [1.08, 1.15])
+def test_the_handle_is_found_from_a_pose_too_large_for_the_body(model, observe, seed, too_large):
+    """A pose on the wrong side and ``too_large`` times the true scale (scaled ICP sizes a
+    mug's template by its widest observed points and may inflate it so): the body's
+    radius is refitted with its axis, so the handle is still told from the body and the
+    turn brings the pose within 10 deg of the truth (trimesh ray casting, the oracle)."""
+    truth, observed = _observed(observe, seed, 20.0)
+    wrong = turned(truth, 180.0)
+    start = Similarity(truth.scale * too_large, wrong.rotation, wrong.translation)
+    handle = find_handle(start, model, observed)
+    assert handle is not None and handle.points >= 6
+    assert _degrees(turned(start, handle.turn, handle.centre), truth) < 10.0
+
+
 def test_a_handle_hidden_behind_the_body_is_not_seen(model, observe):
     # handle pointing away from the camera (+x of the object towards camera +z), seen level
     truth = _pose(90.0, 0.0)

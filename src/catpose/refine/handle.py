@@ -9,8 +9,10 @@ easy to *see* once the up axis and the body are placed (which ICP does well, the
 being symmetric):
 
 1. the observed points are taken into the pose's object frame;
-2. the body's axis is refitted to them (robust Gauss-Newton on the centre of circles
-   whose radius at each height is the mesh body's);
+2. the body's axis and radius are refitted to them (robust Gauss-Newton on the centre
+   of circles whose radius at each height is the mesh body's times one factor, within
+   0.7-1.3: `select`'s scaled ICP may size a mug's template by its widest observed points,
+   the handle's included, and then the observed handle lies inside the posed body);
 3. points farther from that axis than the body (by ``8 %`` of its radius ``+ 0.02`` of
    the diagonal) and no farther than the mesh's handle tip ``+ 0.08`` are the handle's
    (the bound keeps sensor outliers and mixed edge pixels out); with at least
@@ -22,7 +24,15 @@ being symmetric):
 On the demo's 16 held-out test mugs (model of 2cec590; ICP from the network's pose
 first) instances within 10 deg 5 cm went from 6 to 9, on 29 mugs of 30 other scenes from
 15 to 19; every detected handle direction of a handle-visible mug was within 15 deg of
-the truth but one.
+the truth but one. The body's radius refitted as well (2026-12-18): of the development
+sets' handle-visible mugs that Ours+rc left wrong, nearly all had been posed 1.08-1.15x
+too large by ``select``'s scaled ICP, and no handle was found at that pose (at the true
+pose it was). With the demo model, mugs within 10 deg / 5 cm (share of the instances)
+0.69 -> 0.88, 0.71 -> 0.86 and 0.71 -> 0.81 on the three development sets of
+:data:`catpose.refine.NETWORK_SCALE` (demo-spec 139 instances, tabletop-spec 93,
+demo-spec 414), mugs' AP there 53.6 -> 81.1, 59.4 -> 76.1 and 58.6 -> 73.4, IoU75 36.0 ->
+61.9, 26.1 -> 45.1 and 21.5 -> 30.1; on the 640x480 tabletop test set 61.4 -> 77.9. A
+mug's estimate took 210 -> 217 ms (more handle turns tried).
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ HANDLE_CATEGORIES = ("mug",)
 _HEIGHT_BINS = 8
 _BODY_MARGIN = (1.08, 0.02)  # handle points: distance > 1.08 radius + 0.02 (diagonal 1)
 _TIP_MARGIN = 0.08
+_SIZE_RANGE = (0.7, 1.3)  # the refitted body radius, as a fraction of the mesh's
 _KERNEL_DEGREES = 15.0
 
 
@@ -109,17 +120,21 @@ def find_handle(
         ((points[:, 1] - low) / height * _HEIGHT_BINS).long().clamp(0, _HEIGHT_BINS - 1)
     ]
     planar = points[:, [0, 2]]
-    for _ in range(20):  # the axis through the observed body: residual |p - c| - radius
+    size = torch.ones((), dtype=dtype)  # the body's radius relative to the mesh's
+    for _ in range(20):  # the axis through the observed body: residual |p - c| - k radius
         offset = planar - centre
         distance = torch.linalg.norm(offset, dim=1).clamp(min=1e-12)
-        residual = distance - expected
+        residual = distance - size * expected
         inlier = (residual.abs() < 0.04).to(dtype)
         if float(inlier.sum()) < 10:
             break
-        jacobian = offset / distance[:, None] * inlier[:, None]
-        centre = centre + torch.linalg.lstsq(jacobian, (residual * inlier)[:, None]).solution[:, 0]
+        jacobian = torch.cat([offset / distance[:, None], expected[:, None]], dim=1)
+        step = torch.linalg.lstsq(jacobian * inlier[:, None], (residual * inlier)[:, None])
+        centre = centre + step.solution[:2, 0]
+        size = (size + step.solution[2, 0]).clamp(*_SIZE_RANGE)
     offset = planar - centre
     distance = torch.linalg.norm(offset, dim=1)
+    expected = size * expected
     handle = (distance > expected * _BODY_MARGIN[0] + _BODY_MARGIN[1]) & (
         distance < tip + _TIP_MARGIN
     )
