@@ -49,7 +49,7 @@ def from_true_pose(estimator: PoseEstimator, item: dict, truth: Similarity) -> T
             truth, mesh, item["points"].double(), estimator._crop_renderer(item["intrinsics"]),
             iterations=80, pixels=item["pixels"], axis=item.get("up"),
             stretch=STRETCH.get(category, "none"), part=part,
-            part_lr=PART_STEP.get(category, 0.02),
+            **({"part_lr": PART_STEP[category]} if category in PART_STEP else {}),
         )  # fmt: skip
     vertices = (
         mesh.vertices if refined.part is None else part.move(mesh.vertices.double(), refined.part)

@@ -433,7 +433,7 @@ class PoseEstimator:
                         pixels=pixels,
                         stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
                         part=part,
-                        part_lr=PART_STEP.get(info.name, 0.02),
+                        **({"part_lr": PART_STEP[info.name]} if info.name in PART_STEP else {}),
                         shape_prior=SHAPE_PRIOR.get(info.name, 0.0) if cut else 0.0,
                     )
                 refined, frame, moved = refinement.similarity, refinement.similarity, mesh
