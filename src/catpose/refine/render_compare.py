@@ -83,6 +83,7 @@ STRETCH: dict[str, str] = {
     "bowl": "radial",
     "can": "radial",
     "camera": "free",
+    "mug": "radial",
 }
 """The stretch render-and-compare fits per category (the others: none). Measured with
 the demo model on two development sets (16 demo-spec scenes, 139 instances, and 15
@@ -91,13 +92,20 @@ without -> with these stretches: IoU75 52.0 -> 65.9 and 29.4 -> 39.2 (mAP %), Io
 89.2 -> 91.1 and 78.3 -> 83.0, 10 deg / 5 cm 88.0 -> 87.9 and 72.8 -> 74.7, shape
 Chamfer distance (x1e-3) 2.86 -> 2.35 and 3.45 -> 2.80; cans alone IoU75 35.6 -> 86.3 on
 the first. Laptops get none: their shapes differ by the lid's opening angle, which a
-stretch cannot follow (stretched, their CD rose). Mugs get none: the radial stretch also
-stretches the handle, and stretched mugs lost 8.0 and 6.7 points at 10 deg / 5 cm
-(re-measured 2026-12-18 with the bottles' guards on the three development sets of
-:data:`SHAPE_PRIOR`: mugs' shape CD 2.50 -> 2.20, 1.37 -> 1.15, 1.95 -> 1.49 and IoU75
-21.5 -> 35.7, 36.0 -> 44.8, 26.1 -> 56.6, but 10 deg / 5 cm 58.6 -> 58.9, 53.6 -> 51.6,
-59.4 -> 54.9 and the score's AUC over all categories 0.90 -> 0.89, 0.88 -> 0.84,
-0.88 -> 0.85: still not adopted). The refinement takes about 12 % longer with the
+stretch cannot follow (stretched, their CD rose). Mugs' radial stretch (their height
+against their width; it stretches the handle with the body) was left out while it cost
+mugs' poses (8.0 and 6.7 points at 10 deg / 5 cm on two of the sets, and 10 deg / 5 cm
+58.6 -> 58.9, 53.6 -> 51.6, 59.4 -> 54.9 on the three development sets of
+:data:`SHAPE_PRIOR`). Since the handle is found at an inflated pose
+(:func:`catpose.refine.find_handle`) it costs them none: re-measured on those three sets
+(demo-spec 414 / 139 instances, tabletop-spec 93), mugs without -> with it, the share of
+mugs within 10 deg / 5 cm 0.808 / 0.875 / 0.857 either way, within 5 deg / 2 cm 0.71 /
+0.88 / 0.79 -> 0.72 / 0.88 / 0.71, shape CD 2.50 -> 2.24, 1.37 -> 1.15, 1.95 -> 1.49,
+IoU75 30.1 -> 42.7, 61.9 -> 64.8, 45.1 -> 64.2; what it costs is the score's ranking
+*within* mugs (a stretched wrong yaw explains the observation a little better): mugs' AP
+at 10 deg / 5 cm 73.4 -> 72.2, 81.1 -> 78.6, 76.1 -> 74.5, all categories' 83.7 -> 83.5,
+85.4 -> 85.0, 82.0 -> 81.7, the score's AUC 0.94 -> 0.92, 0.92 -> 0.90, 0.91 -> 0.88.
+Adopted (2026-12-18) for the shapes and boxes. The refinement takes about 12 % longer with the
 stretch (more steps before it stops)."""
 
 
