@@ -53,6 +53,7 @@ __all__ = [
     "REFINEMENTS",
     "DEFAULT_REFINEMENT",
     "MIN_OBSERVED_POINTS",
+    "REFINE_POINTS",
     "FrameEstimate",
     "PoseResult",
     "PoseEstimator",
@@ -83,6 +84,22 @@ of the time), ``icp`` the fastest that refines."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
+
+REFINE_POINTS = 2048
+"""Most observed points the refinements (ICP, hypothesis selection, the handle search,
+render-and-compare's crop) and the score use: a larger cloud, such as the whole mask that
+:meth:`PoseEstimator.estimate` back-projects, is sampled down to this many (by the
+estimate's seed; with ``data.num_points`` <= this, the network's points are among them),
+so that their cost does not grow with the mask. The evaluation's crops hold 512 points
+and are never sampled again. On the tabletop test set's frame 0000 (640x480), a laptop of
+94k pixels took 73 s with every pixel and came out 2 m large and 170 deg off; refined
+against 2048 of them 1.3-1.9 s and 0.1-1.5 deg / 2.2-3.7 cm (three samples), against 512
+0.4-0.6 s and 0.2-0.6 deg / 2.1-5.0 cm (four), against 8192 6.9 s and 1.8 deg / 1.0 cm
+(demo model, ``rc``). 512 would refine as the evaluation measured, at a third of the
+time, but on the clean ray-cast objects of ``tests/train/test_estimator_score.py``
+(860-1190 points) the camera's fitted lens was then kept or not from one run to the next
+(render-and-compare's pose is kept only when its consistency with the observed points
+beats ``select``'s, a comparison fewer points make noisier)."""
 
 
 def box_pose(similarity: Similarity, mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
@@ -325,7 +342,9 @@ class PoseEstimator:
         """Estimate from ``(N, 3)`` observed camera-frame points (already masked).
 
         Args:
-            observed: ``(N, 3)`` camera-frame points.
+            observed: ``(N, 3)`` camera-frame points; the network sees
+                ``data.num_points`` of them, the refinements and the score at most
+                :data:`REFINE_POINTS` (sampled without replacement by ``seed``).
             intrinsics: The camera.
             category: The category (its template unless ``template_mesh`` is given).
             seed: Seed of the point sampling and of the correspondence groups.
@@ -355,6 +374,9 @@ class PoseEstimator:
             else torch.randperm(observed.shape[0], generator=generator)[:n]
         )
         points = observed[choice].float()[None]
+        if observed.shape[0] > REFINE_POINTS:  # its first n are the network's sample
+            keep = torch.randperm(observed.shape[0], generator=torch.Generator().manual_seed(seed))
+            observed = observed[keep[:REFINE_POINTS]]
         tpl = template(info.name) if template_mesh is None else template_mesh
         if self.config.deform.template == "points":  # Ours-P: DeformNet moves points
             from catpose.models import as_point_template

@@ -1,0 +1,93 @@
+"""What the estimator refines against: an observed cloud larger than
+:data:`catpose.pipeline.REFINE_POINTS` is sampled down to that many of its points, without
+repetition, before the refinements (ICP, selection, render-and-compare, the score), so
+that their cost does not grow with the mask; a smaller cloud is refined as given. Checked
+by spying on the points ICP receives and against a brute-force F-score of the reported
+score."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+import catpose.pipeline as pipeline
+from catpose.pipeline import REFINE_POINTS, PoseEstimator
+from catpose.refine import SCORE_TOLERANCE
+from catpose.train import RegisterStage, load_checkpoint, load_config
+from catpose.train.datasets import training_datasets
+
+SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
+
+
+def _f_score_brute_force(visible: torch.Tensor, observed: torch.Tensor, radius: float) -> float:
+    """F-score of the inlier fractions from the full distance matrix (no KD-tree)."""
+    distances = torch.cdist(observed.double(), visible.double())
+    precision = float((distances.min(1).values <= radius).double().mean())
+    recall = float((distances.min(0).values <= radius).double().mean())
+    return 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+
+
+@pytest.fixture(scope="module")
+def stage_and_crops(crops, smoke_run):
+    config = load_config(SMOKE)
+    train, _ = training_datasets(config, crops)
+    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
+    return stage, train
+
+
+@pytest.fixture
+def icp_inputs(monkeypatch):
+    """The observed clouds every ICP run of the estimator receives."""
+    seen = []
+    original = pipeline.refine_with_icp
+
+    def spy(pose, visible, observed, *args, **kwargs):
+        seen.append(observed.detach().clone())
+        return original(pose, visible, observed, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "refine_with_icp", spy)
+    return seen
+
+
+@pytest.mark.parametrize("refine", ["icp", "select", "rc"])
+def test_a_dense_cloud_is_refined_against_refine_points_of_its_points(
+    stage_and_crops, icp_inputs, refine
+):
+    stage, train = stage_and_crops
+    estimator = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, refine)
+    n = REFINE_POINTS
+    item = train[0]
+    base = item["points"].double()
+    # denser than REFINE_POINTS: every point repeated, each copy jittered by ~0.1 mm
+    copies = n // base.shape[0] + 3
+    noise = torch.randn(base.shape[0] * copies, 3, generator=torch.Generator().manual_seed(0))
+    dense = base.repeat(copies, 1) + 1e-4 * noise.double()
+    assert dense.shape[0] > n
+    result = estimator.estimate_points(dense, item["intrinsics"], item["category"], seed=3)
+    assert icp_inputs, "no ICP run"
+    sample = icp_inputs[0]
+    assert sample.shape == (n, 3)
+    # all of them rows of the input, none twice
+    assert bool((sample[:, None, :] == dense[None]).all(-1).any(1).all())
+    assert torch.unique(sample, dim=0).shape[0] == n
+    for observed in icp_inputs[1:]:  # every start and pass sees the same sample
+        assert torch.equal(observed, sample)
+    expected = _f_score_brute_force(
+        result.visible, sample, SCORE_TOLERANCE * float(result.similarity.scale)
+    )
+    if refine == "rc":  # times the silhouette overlap, in [0, 1]
+        assert 0.0 <= result.score <= expected + 1e-12
+    else:
+        assert result.score == pytest.approx(expected, abs=1e-12)
+
+
+def test_a_cloud_within_num_points_is_refined_as_given(stage_and_crops, icp_inputs):
+    stage, train = stage_and_crops
+    estimator = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "select")
+    item = train[0]
+    observed = item["points"].double()[: stage.config.data.num_points // 2]
+    assert observed.shape[0] <= REFINE_POINTS
+    estimator.estimate_points(observed, item["intrinsics"], item["category"], seed=3)
+    assert icp_inputs
+    for seen in icp_inputs:
+        assert torch.equal(seen, observed)
