@@ -105,8 +105,8 @@ IoU75 30.1 -> 42.7, 61.9 -> 64.8, 45.1 -> 64.2; what it costs is the score's ran
 *within* mugs (a stretched wrong yaw explains the observation a little better): mugs' AP
 at 10 deg / 5 cm 73.4 -> 72.2, 81.1 -> 78.6, 76.1 -> 74.5, all categories' 83.7 -> 83.5,
 85.4 -> 85.0, 82.0 -> 81.7, the score's AUC 0.94 -> 0.92, 0.92 -> 0.90, 0.91 -> 0.88.
-Adopted (2026-12-18) for the shapes and boxes. The refinement takes about 12 % longer with the
-stretch (more steps before it stops)."""
+Adopted (2026-12-18) for the shapes and boxes. The refinement takes about 12 % longer
+with the stretch (more steps before it stops)."""
 
 
 PARTS = ("laptop", "bottle", "bowl", "camera")
