@@ -1,5 +1,6 @@
-"""Fixtures of the training tests: a tiny generated dataset, a trained stage 1, the CLI in
-a subprocess, and a copy of a dataset with every pose label scrambled."""
+"""Fixtures of the training tests: a tiny generated dataset, a trained stage 1, a stage 2
+built on it with its training crops, the CLI in a subprocess, and a copy of a dataset with
+every pose label scrambled."""
 
 import json
 import os
@@ -61,6 +62,18 @@ def smoke_run(crops, tmp_path_factory):
         == 0
     )
     return run
+
+
+@pytest.fixture(scope="module")
+def stage_and_crops(crops, smoke_run):
+    """A stage 2 on the smoke run's stage 1 (untrained registration) and its training crops."""
+    from catpose.train import RegisterStage, load_checkpoint, load_config
+    from catpose.train.datasets import training_datasets
+
+    config = load_config(SMOKE)
+    train, _ = training_datasets(config, crops)
+    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
+    return stage, train
 
 
 def _run_cli(*args) -> subprocess.CompletedProcess:

@@ -5,34 +5,13 @@ that their cost does not grow with the mask; a smaller cloud is refined as given
 by spying on the points ICP receives and against a brute-force F-score of the reported
 score."""
 
-from pathlib import Path
-
 import pytest
 import torch
+from score_oracle import f_score_brute_force
 
 import catpose.pipeline as pipeline
 from catpose.pipeline import REFINE_POINTS, PoseEstimator
 from catpose.refine import SCORE_TOLERANCE
-from catpose.train import RegisterStage, load_checkpoint, load_config
-from catpose.train.datasets import training_datasets
-
-SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
-
-
-def _f_score_brute_force(visible: torch.Tensor, observed: torch.Tensor, radius: float) -> float:
-    """F-score of the inlier fractions from the full distance matrix (no KD-tree)."""
-    distances = torch.cdist(observed.double(), visible.double())
-    precision = float((distances.min(1).values <= radius).double().mean())
-    recall = float((distances.min(0).values <= radius).double().mean())
-    return 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
-
-
-@pytest.fixture(scope="module")
-def stage_and_crops(crops, smoke_run):
-    config = load_config(SMOKE)
-    train, _ = training_datasets(config, crops)
-    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
-    return stage, train
 
 
 @pytest.fixture
@@ -72,7 +51,7 @@ def test_a_dense_cloud_is_refined_against_refine_points_of_its_points(
     assert torch.unique(sample, dim=0).shape[0] == n
     for observed in icp_inputs[1:]:  # every start and pass sees the same sample
         assert torch.equal(observed, sample)
-    expected = _f_score_brute_force(
+    expected = f_score_brute_force(
         result.visible, sample, SCORE_TOLERANCE * float(result.similarity.scale)
     )
     if refine == "rc":  # times the silhouette overlap, in [0, 1]

@@ -3,35 +3,14 @@
 brute-force nearest distances; the pose does not depend on it; the self-training filter
 keeps the hypotheses' tolerance."""
 
-from pathlib import Path
-
 import pytest
 import torch
 from raycast_oracle import ray_cast_scene
+from score_oracle import f_score_brute_force
 
 from catpose.errors import ConfigError
 from catpose.pipeline import PoseEstimator
 from catpose.refine import DEFAULT_TOLERANCE, SCORE_TOLERANCE
-from catpose.train import RegisterStage, load_checkpoint, load_config
-from catpose.train.datasets import training_datasets
-
-SMOKE = Path(__file__).resolve().parents[2] / "training" / "smoke.yaml"
-
-
-def _f_score_brute_force(visible: torch.Tensor, observed: torch.Tensor, radius: float) -> float:
-    """F-score of the inlier fractions from the full distance matrix (no KD-tree)."""
-    distances = torch.cdist(observed.double(), visible.double())
-    precision = float((distances.min(1).values <= radius).double().mean())
-    recall = float((distances.min(0).values <= radius).double().mean())
-    return 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
-
-
-@pytest.fixture(scope="module")
-def stage_and_crops(crops, smoke_run):
-    config = load_config(SMOKE)
-    train, _ = training_datasets(config, crops)
-    stage = RegisterStage(config, load_checkpoint(smoke_run / "deform" / "last.ckpt"))
-    return stage, train
 
 
 @pytest.mark.parametrize("refine", ["icp", "select", "rc"])
@@ -67,7 +46,7 @@ def test_the_score_is_the_f_score_at_the_score_tolerance_and_leaves_the_pose_alo
         diagonal = float(tight.similarity.scale)
         factors = []
         for tolerance, result in results.items():
-            expected = _f_score_brute_force(result.visible, observed, tolerance * diagonal)
+            expected = f_score_brute_force(result.visible, observed, tolerance * diagonal)
             if refine == "rc":
                 assert 0.0 <= result.score <= expected + 1e-12
                 factors.append(result.score / expected if expected > 0 else None)
