@@ -43,6 +43,7 @@ from catpose import backend
 from catpose.errors import InputError
 from catpose.geometry import Affine, Similarity, TriangleMesh, axis_angle_to_matrix
 from catpose.losses import geometric_consistency_loss
+from catpose.refine.adam import VectorAdam
 from catpose.refine.pixels import PixelObservation, WindowObservation, observation_in_window
 from catpose.render.base import RenderOutput
 from catpose.shapes.parts import TemplatePart
@@ -411,7 +412,7 @@ def render_and_compare(
         dtype=torch.float64,
     )
     unit = torch.zeros(turns + 4 + stretches + moves, dtype=torch.float64, requires_grad=True)
-    optimizer = torch.optim.Adam([unit], lr=1.0)
+    optimizer = VectorAdam(unit, lr=1.0)  # torch.optim.Adam's steps, bitwise
 
     def current() -> tuple[Similarity, torch.Tensor | None, torch.Tensor | None]:
         """The step's pose, stretch factors (or None) and part motion (or None)."""
