@@ -9,13 +9,13 @@ from catpose.refine.adam import VectorAdam
 
 def _trajectories(dtype, lr, steps=60, size=9, seed=0):
     """The iterates of torch.optim.Adam and of VectorAdam on the same non-convex loss
-    (gradients of every sign and scale, some zero)."""
+    (gradients of both signs over nine orders of magnitude)."""
     g = torch.Generator().manual_seed(seed)
     scales = torch.logspace(-6, 3, size, dtype=torch.float64).to(dtype)
     target = torch.randn(size, generator=g, dtype=torch.float64).to(dtype)
 
     def loss(x):
-        return (scales * (torch.sin(3 * x) + (x - target) ** 2)).sum() + 0.0 * x[0] ** 4
+        return (scales * (torch.sin(3 * x) + (x - target) ** 2)).sum()
 
     runs = []
     for make in (lambda p: torch.optim.Adam([p], lr=lr), lambda p: VectorAdam(p, lr=lr)):
