@@ -58,6 +58,7 @@ __all__ = [
     "PoseResult",
     "PoseEstimator",
     "box_pose",
+    "refinement_sample",
 ]
 
 REFINEMENTS = ("none", "icp", "select", "rc")
@@ -100,6 +101,24 @@ time, but on the clean ray-cast objects of ``tests/train/test_estimator_score.py
 (860-1190 points) the camera's fitted lens was then kept or not from one run to the next
 (render-and-compare's pose is kept only when its consistency with the observed points
 beats ``select``'s, a comparison fewer points make noisier)."""
+
+
+def refinement_sample(observed: torch.Tensor, seed: int) -> torch.Tensor:
+    """The observed points the refinements and the score use: all of them up to
+    :data:`REFINE_POINTS`, else that many drawn without replacement by ``seed`` (the first
+    rows of the permutation whose first ``data.num_points`` the network sees).
+
+    Args:
+        observed: ``(N, 3)`` camera-frame points.
+        seed: The estimate's seed.
+
+    Returns:
+        ``(min(N, REFINE_POINTS), 3)`` rows of ``observed``.
+    """
+    if observed.shape[0] <= REFINE_POINTS:
+        return observed
+    keep = torch.randperm(observed.shape[0], generator=torch.Generator().manual_seed(seed))
+    return observed[keep[:REFINE_POINTS]]
 
 
 def box_pose(similarity: Similarity, mesh: TriangleMesh) -> tuple[np.ndarray, np.ndarray]:
@@ -374,9 +393,7 @@ class PoseEstimator:
             else torch.randperm(observed.shape[0], generator=generator)[:n]
         )
         points = observed[choice].float()[None]
-        if observed.shape[0] > REFINE_POINTS:  # its first n are the network's sample
-            keep = torch.randperm(observed.shape[0], generator=torch.Generator().manual_seed(seed))
-            observed = observed[keep[:REFINE_POINTS]]
+        observed = refinement_sample(observed, seed)  # its first n are the network's sample
         tpl = template(info.name) if template_mesh is None else template_mesh
         if self.config.deform.template == "points":  # Ours-P: DeformNet moves points
             from catpose.models import as_point_template

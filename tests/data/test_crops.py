@@ -269,3 +269,37 @@ def test_each_frame_charges_its_plane_fit_once(dataset_dir, monkeypatch):
         frames.add(item["frame"])
         assert (item["up_seconds"] >= delay) if first else (item["up_seconds"] == 0.0)
     assert len(frames) < len(seen)  # frames with several instances: the cache is exercised
+
+
+def test_whole_masks_give_every_valid_pixel_of_the_instance_in_row_major_order(dataset_dir):
+    """``num_points=None``: the points are exactly the instance's mask pixels with depth
+    (oracle: the mask PNG and the millimetre depth PNG read by PIL), one per pixel, in
+    row-major order, at the pixel's depth; a sampled crop's points are among them."""
+    from PIL import Image
+    from scipy.spatial import cKDTree
+
+    whole = ObjectCropDataset(dataset_dir, num_points=None)
+    sampled = ObjectCropDataset(dataset_dir, num_points=64)
+    assert whole.num_points is None
+    for i in range(min(len(whole), 6)):
+        item = whole[i]
+        k = item["intrinsics"]
+        mask = np.asarray(Image.open(dataset_dir / f"{item['frame']}_mask.png"))
+        depth_mm = np.asarray(Image.open(dataset_dir / f"{item['frame']}_depth.png"))
+        rows, cols = np.nonzero((mask == item["instance_id"]) & (depth_mm > 0))
+        points = item["points"].double().numpy()
+        assert item["points"].dtype == torch.float32 and points.shape == (rows.size, 3)
+        u = points[:, 0] / points[:, 2] * k.fx + k.cx
+        v = points[:, 1] / points[:, 2] * k.fy + k.cy
+        np.testing.assert_allclose(u, cols, atol=1e-3)
+        np.testing.assert_allclose(v, rows, atol=1e-3)
+        np.testing.assert_allclose(points[:, 2], depth_mm[rows, cols] / 1000.0, atol=6e-4)
+        distance, _ = cKDTree(points).query(sampled[i]["points"].double().numpy())
+        assert distance.max() < 1e-6
+
+
+def test_num_points_must_be_positive_or_none(dataset_dir):
+    from catpose.errors import InputError
+
+    with pytest.raises(InputError, match="num_points"):
+        ObjectCropDataset(dataset_dir, num_points=0)

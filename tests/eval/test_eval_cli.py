@@ -257,3 +257,47 @@ def test_learned_methods_pay_for_the_frames_plane_fit(trained, monkeypatch):
     icp = np.asarray(evaluation.methods["icp"].seconds)
     assert ((ours >= 100.0) == firsts).all(), (ours, firsts)
     assert (icp < 100.0).all(), icp
+
+
+def test_whole_masks_give_every_method_every_pixel_of_the_mask(trained, tmp_path, monkeypatch):
+    """``--whole-masks``: each estimate of a learned method and each ICP baseline run gets
+    every valid pixel of its instance (the count from the mask and millimetre depth PNGs,
+    read by PIL; these masks are smaller than REFINE_POINTS, so the baseline's sample is
+    the whole mask), and metrics.json and report.md say so; without it they get the
+    model's crop size."""
+    import catpose.eval.evaluate as evaluate_module
+    from catpose.data import ObjectCropDataset
+    from catpose.pipeline import REFINE_POINTS, PoseEstimator
+
+    data, run = trained
+    learned, baseline = [], []
+    estimate, icp = PoseEstimator.estimate_points, evaluate_module.icp_baseline
+
+    def estimate_spy(self, observed, *args, **kwargs):
+        learned.append(observed.shape[0])
+        return estimate(self, observed, *args, **kwargs)
+
+    def icp_spy(mesh, points, *args, **kwargs):
+        baseline.append(points.shape[0])
+        return icp(mesh, points, *args, **kwargs)
+
+    monkeypatch.setattr(PoseEstimator, "estimate_points", estimate_spy)
+    monkeypatch.setattr(evaluate_module, "icp_baseline", icp_spy)
+    expected = []
+    for item in ObjectCropDataset(data, num_points=8):
+        mask = np.asarray(Image.open(data / f"{item['frame']}_mask.png"))
+        depth_mm = np.asarray(Image.open(data / f"{item['frame']}_depth.png"))
+        expected.append(int(((mask == item["instance_id"]) & (depth_mm > 0)).sum()))
+    assert max(expected) <= REFINE_POINTS and min(expected) != max(expected)
+    out = tmp_path / "whole"
+    args = ["eval", "--data", str(data), "--model", str(run), "--methods", "ours,icp", "--quiet"]
+    assert main([*args, "--out", str(out), "--whole-masks"]) == 0
+    assert learned == expected and baseline == expected
+    assert json.loads((out / "metrics.json").read_text())["observed_points"] == "whole mask"
+    assert "observed points per instance: **whole mask**" in (out / "report.md").read_text()
+    learned.clear()
+    baseline.clear()
+    crop = yaml.safe_load((run / "register" / "config.yaml").read_text())["data"]["num_points"]
+    assert main([*args, "--out", str(tmp_path / "crops")]) == 0
+    assert learned == [crop] * len(expected) and baseline == [crop] * len(expected)
+    assert json.loads((tmp_path / "crops" / "metrics.json").read_text())["observed_points"] == crop

@@ -70,3 +70,23 @@ def test_a_cloud_within_num_points_is_refined_as_given(stage_and_crops, icp_inpu
     assert icp_inputs
     for seen in icp_inputs:
         assert torch.equal(seen, observed)
+
+
+def test_refinement_sample_draws_distinct_rows_by_seed_and_keeps_a_small_cloud():
+    """:func:`catpose.pipeline.refinement_sample` (the estimator's and the evaluation's
+    ICP baseline's): a cloud up to REFINE_POINTS is returned as it is; a larger one gives
+    REFINE_POINTS distinct rows of it (brute force: every row found in the input, no row
+    twice), the same for the same seed and others for another."""
+    from catpose.pipeline import refinement_sample
+
+    g = torch.Generator().manual_seed(0)  # not the global generator other tests draw from
+    small = torch.rand(REFINE_POINTS, 3, dtype=torch.float64, generator=g)
+    assert refinement_sample(small, 0) is small
+    dense = torch.rand(3 * REFINE_POINTS + 7, 3, dtype=torch.float64, generator=g)
+    picked = refinement_sample(dense, 5)
+    assert picked.shape == (REFINE_POINTS, 3)
+    rows = {tuple(row) for row in dense.tolist()}
+    assert all(tuple(row) in rows for row in picked.tolist())
+    assert len({tuple(row) for row in picked.tolist()}) == REFINE_POINTS
+    assert torch.equal(picked, refinement_sample(dense, 5))
+    assert not torch.equal(picked, refinement_sample(dense, 6))

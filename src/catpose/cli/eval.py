@@ -79,6 +79,12 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "the network's pose upright on it and refine only about its normal; the ICP baseline "
         "never uses it)",
     )  # fmt: skip
+    parser.add_argument(
+        "--whole-masks", action="store_true",
+        help="give every method every valid pixel of each instance mask, as `catpose estimate` "
+        "does, instead of the model's crop of data.num_points points (the refinements then use "
+        "at most 2048 of them, catpose.pipeline.REFINE_POINTS)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -139,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     evaluation = evaluate(
         args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet,
         protocol=args.protocol, cage_strength=args.cage_strength, dataset_options=options, ablation_models=ablations,
-        support=not args.no_support,
+        support=not args.no_support, whole_masks=args.whole_masks,
     )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))

@@ -88,7 +88,9 @@ class ObjectCropDataset(torch.utils.data.Dataset):
     Args:
         root: The dataset folder: a ``catpose synth`` output, or a NOCS split (e.g.
             ``Real/test`` with ``scene_*/`` folders, or one scene folder).
-        num_points: Observed points per item (sampled with replacement when fewer).
+        num_points: Observed points per item (sampled with replacement when fewer), or
+            None for every valid pixel of the mask, in row-major order (what
+            :meth:`catpose.pipeline.PoseEstimator.estimate_frame` back-projects).
         min_pixels: Instances with fewer valid masked pixels in a frame are skipped
             (counted in ``skipped``).
         ground_truth: Whether items carry their labels (evaluation) or a guard (training).
@@ -134,7 +136,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
     def __init__(
         self,
         root: str | Path,
-        num_points: int = 1024,
+        num_points: int | None = 1024,
         min_pixels: int = 32,
         ground_truth: bool = False,
         seed: int = 0,
@@ -151,11 +153,12 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         self.root = Path(root)
         if not self.root.is_dir():
             raise MissingFileError(self.root)
-        if num_points < 1 or min_pixels < 1:
+        if (num_points is not None and num_points < 1) or min_pixels < 1:
             raise InputError("num_points and min_pixels must be at least 1")
         if layout not in ("auto", "catpose", "nocs", "bop"):
             raise InputError(f"layout must be auto, catpose, nocs or bop, got {layout!r}")
-        self.num_points, self.min_pixels = int(num_points), int(min_pixels)
+        self.num_points = None if num_points is None else int(num_points)
+        self.min_pixels = int(min_pixels)
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
         self.coarse_points = int(coarse_points)
         self.support, self.pixels = bool(support), bool(pixels)
@@ -422,9 +425,11 @@ class ObjectCropDataset(torch.utils.data.Dataset):
                 f"fewer than min_pixels={self.min_pixels}"
             )
         rng = np.random.default_rng(self.seed + index)
-        choice = rng.choice(
-            points.shape[0], self.num_points, replace=points.shape[0] < self.num_points
-        )
+        if self.num_points is not None:
+            choice = rng.choice(
+                points.shape[0], self.num_points, replace=points.shape[0] < self.num_points
+            )
+            points = points[torch.from_numpy(choice)]
         mesh = template(item.category)
         coarse = self._coarse(item.model_key, rng)
         extra = {}
@@ -439,7 +444,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             extra["pixels"] = pixel_observation(depth, mask)
         return {
             **extra,
-            "points": points[torch.from_numpy(choice)].float(),
+            "points": points.float(),
             "category": item.category,
             "class_id": item.class_id,
             "template_vertices": mesh.vertices,

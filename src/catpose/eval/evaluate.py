@@ -40,7 +40,7 @@ from catpose.eval.nocs_metrics import (
 from catpose.eval.ranking import roc_auc
 from catpose.eval.shape_metrics import shape_chamfer
 from catpose.geometry import Similarity, sample_surface
-from catpose.pipeline import box_pose
+from catpose.pipeline import box_pose, refinement_sample
 from catpose.shapes import template
 
 __all__ = ["ABLATION_KINDS", "METHODS", "PROTOCOLS", "MethodResult", "Evaluation", "evaluate"]
@@ -123,6 +123,8 @@ class Evaluation:
     methods: dict[str, MethodResult]
     frames: dict[str, dict] = field(default_factory=dict)
     protocol: str = "category"
+    observed_points: int | str = 1024
+    """Observed points per instance: the crops' count, or ``"whole mask"``."""
     _curves: dict = field(default_factory=dict, repr=False)
 
     def curves(self, name: str):
@@ -138,6 +140,7 @@ class Evaluation:
         out = {
             "iou_mode": self.iou_mode,
             "protocol": self.protocol,
+            "observed_points": self.observed_points,
             "instances": len(self.truths),
             "methods": {},
         }
@@ -174,6 +177,7 @@ def evaluate(
     dataset_options: dict | None = None,
     ablation_models: dict[str, Path] | None = None,
     support: bool = True,
+    whole_masks: bool = False,
 ) -> Evaluation:
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
 
@@ -187,6 +191,11 @@ def evaluate(
     included, and the refinements turn only about it); the ICP baseline never uses it.
     A method's seconds per object are its estimate's, plus for a learned method with
     ``support`` the frame's plane fit, charged to the frame's first instance.
+    ``whole_masks``: every method gets every valid pixel of the instance mask instead of
+    a ``num_points`` crop, as :meth:`~catpose.pipeline.PoseEstimator.estimate_frame` and
+    ``catpose estimate`` give them (the learned methods' network then sees its own sample
+    of them and their refinements :func:`~catpose.pipeline.refinement_sample`'s; the ICP
+    baseline gets that sample too).
 
     Raises:
         ConfigError: an unknown method, or a learned method without ``model``.
@@ -224,11 +233,14 @@ def evaluate(
         num_points = next(iter(estimators.values())).config.data.num_points
     rc = any(estimator.refine == "rc" for estimator in estimators.values())
     dataset = ObjectCropDataset(
-        data, num_points=num_points, ground_truth=True, seed=0, support=support,
-        pixels=rc, **(dataset_options or {}),
+        data, num_points=None if whole_masks else num_points, ground_truth=True, seed=0,
+        support=support, pixels=rc, **(dataset_options or {}),
     )  # fmt: skip
     count = min(len(dataset), max_items) if max_items else len(dataset)
-    evaluation = Evaluation(iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol)
+    evaluation = Evaluation(
+        iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol,
+        observed_points="whole mask" if whole_masks else num_points,
+    )  # fmt: skip
     meshes: dict[str, object] = {}
     crops: dict = {}  # the ICP baseline's crop renderers (its score), per camera
     for index in tqdm(range(count), desc="eval", disable=not progress, dynamic_ncols=True):
@@ -260,9 +272,9 @@ def evaluate(
             start = time.perf_counter()
             try:
                 if name == "icp":
-                    mesh = base
-                    pose = icp_baseline(mesh, points)
-                    score = _icp_score(crops, item["intrinsics"], pose, mesh, points)
+                    mesh, sample = base, refinement_sample(points, index)
+                    pose = icp_baseline(mesh, sample)
+                    score = _icp_score(crops, item["intrinsics"], pose, mesh, sample)
                 else:
                     estimate = estimators[name].estimate_points(
                         points, item["intrinsics"], category, seed=index,

@@ -166,7 +166,8 @@ def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays
             " (the reference code's axis behaviour, comparable with published tables)"
             if evaluation.iou_mode == "legacy"
             else " (per-axis extents)"
-        ),
+        )
+        + f"; observed points per instance: **{evaluation.observed_points}**",
         "",
         "## NOCS metrics (mAP %, mean over classes)",
         "",
