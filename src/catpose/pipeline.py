@@ -86,21 +86,29 @@ of the time), ``icp`` the fastest that refines."""
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
 
-REFINE_POINTS = 2048
+REFINE_POINTS = 1024
 """Most observed points the refinements (ICP, hypothesis selection, the handle search,
 render-and-compare's crop) and the score use: a larger cloud, such as the whole mask that
 :meth:`PoseEstimator.estimate` back-projects, is sampled down to this many (by the
 estimate's seed; with ``data.num_points`` <= this, the network's points are among them),
 so that their cost does not grow with the mask. The evaluation's crops hold 512 points
-and are never sampled again. On the tabletop test set's frame 0000 (640x480), a laptop of
-94k pixels took 73 s with every pixel and came out 2 m large and 170 deg off; refined
-against 2048 of them 1.3-1.9 s and 0.1-1.5 deg / 2.2-3.7 cm (three samples), against 512
-0.4-0.6 s and 0.2-0.6 deg / 2.1-5.0 cm (four), against 8192 6.9 s and 1.8 deg / 1.0 cm
-(demo model, ``rc``). 512 would refine as the evaluation measured, at a third of the
-time, but on the clean ray-cast objects of ``tests/train/test_estimator_score.py``
-(860-1190 points) the camera's fitted lens was then kept or not from one run to the next
-(render-and-compare's pose is kept only when its consistency with the observed points
-beats ``select``'s, a comparison fewer points make noisier)."""
+and are never sampled again; ``catpose eval --whole-masks`` measures this path. On the
+tabletop test set's frame 0000 (640x480), a laptop of 94k pixels took 73 s with every
+pixel and came out 2 m large and 170 deg off; refined against 2048 of them 1.3-1.9 s and
+0.1-1.5 deg / 2.2-3.7 cm (three samples), against 512 0.4-0.6 s and 0.2-0.6 deg /
+2.1-5.0 cm (four), against 8192 6.9 s and 1.8 deg / 1.0 cm (demo model, ``rc``). 2048
+from 2026-12-18 (session 23), 1024 since (session 24): measured with ``--whole-masks``
+on the two development sets (tabletop-spec 93 and demo-spec 139 instances), 2048 / 1024
+/ 512, Ours+rc IoU50 82.1 / 79.8 / 81.5 and 91.1 / 91.8 / 91.8, IoU75 51.8 / 52.9 /
+50.3 and 69.5 / 69.2 / 66.4, 5 deg / 5 cm 79.0 / 78.4 / 81.6 and 86.1 / 90.3 / 89.7,
+10 deg / 5 cm 81.5 / 81.7 / 81.6 and 89.3 / 92.6 / 89.7, shape Chamfer distance (x1e-3)
+2.23 / 2.35 / 2.18 and 1.71 / 1.76 / 1.78, at 0.76 / 0.49 / 0.38 and 0.58 / 0.40 /
+0.30 s/object (run one after the other): the poses as good with fewer points, the
+boxes' IoU75 lower at 512, the shapes a little worse, the time a third less at 1024.
+On the clean ray-cast objects of ``tests/train/test_estimator_score.py`` (860-1190
+points) fewer points make render-and-compare's kept-or-not comparison with ``select``
+noisier: with the untrained network of four seeds, one (2048) and two (1024) of the four
+failed one of its tests (``tests/train/conftest.py``)."""
 
 
 def refinement_sample(observed: torch.Tensor, seed: int) -> torch.Tensor:

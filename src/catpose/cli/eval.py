@@ -83,7 +83,7 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--whole-masks", action="store_true",
         help="give every method every valid pixel of each instance mask, as `catpose estimate` "
         "does, instead of the model's crop of data.num_points points (the refinements then use "
-        "at most 2048 of them, catpose.pipeline.REFINE_POINTS)",
+        "at most catpose.pipeline.REFINE_POINTS, 1024, of them)",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
