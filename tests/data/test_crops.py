@@ -275,7 +275,7 @@ def test_whole_masks_give_every_valid_pixel_of_the_instance_in_row_major_order(d
     """``num_points=None``: the points are exactly the instance's mask pixels with depth
     (oracle: the mask PNG and the millimetre depth PNG read by PIL), one per pixel, in
     row-major order, at the pixel's depth; a sampled crop's points are among them."""
-    from PIL import Image
+    from mask_oracle import valid_mask_pixels
     from scipy.spatial import cKDTree
 
     whole = ObjectCropDataset(dataset_dir, num_points=None)
@@ -284,9 +284,7 @@ def test_whole_masks_give_every_valid_pixel_of_the_instance_in_row_major_order(d
     for i in range(min(len(whole), 6)):
         item = whole[i]
         k = item["intrinsics"]
-        mask = np.asarray(Image.open(dataset_dir / f"{item['frame']}_mask.png"))
-        depth_mm = np.asarray(Image.open(dataset_dir / f"{item['frame']}_depth.png"))
-        rows, cols = np.nonzero((mask == item["instance_id"]) & (depth_mm > 0))
+        rows, cols, depth_mm = valid_mask_pixels(dataset_dir, item["frame"], item["instance_id"])
         points = item["points"].double().numpy()
         assert item["points"].dtype == torch.float32 and points.shape == (rows.size, 3)
         u = points[:, 0] / points[:, 2] * k.fx + k.cx

@@ -265,6 +265,8 @@ def test_whole_masks_give_every_method_every_pixel_of_the_mask(trained, tmp_path
     read by PIL; these masks are smaller than REFINE_POINTS, so the baseline's sample is
     the whole mask), and metrics.json and report.md say so; without it they get the
     model's crop size."""
+    from mask_oracle import valid_mask_pixels
+
     import catpose.eval.evaluate as evaluate_module
     from catpose.data import ObjectCropDataset
     from catpose.pipeline import REFINE_POINTS, PoseEstimator
@@ -285,9 +287,7 @@ def test_whole_masks_give_every_method_every_pixel_of_the_mask(trained, tmp_path
     monkeypatch.setattr(evaluate_module, "icp_baseline", icp_spy)
     expected = []
     for item in ObjectCropDataset(data, num_points=8):
-        mask = np.asarray(Image.open(data / f"{item['frame']}_mask.png"))
-        depth_mm = np.asarray(Image.open(data / f"{item['frame']}_depth.png"))
-        expected.append(int(((mask == item["instance_id"]) & (depth_mm > 0)).sum()))
+        expected.append(valid_mask_pixels(data, item["frame"], item["instance_id"])[0].size)
     assert max(expected) <= REFINE_POINTS and min(expected) != max(expected)
     out = tmp_path / "whole"
     args = ["eval", "--data", str(data), "--model", str(run), "--methods", "ours,icp", "--quiet"]
