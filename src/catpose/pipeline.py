@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -31,6 +32,7 @@ from catpose.refine import (
     STRETCH,
     TURNS,
     UPRIGHT_TURNS,
+    Hypothesis,
     PixelObservation,
     consistency,
     find_handle,
@@ -38,6 +40,7 @@ from catpose.refine import (
     points_observation,
     refine_with_icp,
     render_and_compare,
+    runner_ups,
     select_hypothesis,
     stretched_shape,
     support_plane,
@@ -186,6 +189,20 @@ class PoseResult:
             "score": self.score,
             **({} if self.part is None else {"part": {self.part[0]: self.part[1]}}),
         }
+
+
+class _Polished(NamedTuple):
+    """What :meth:`PoseEstimator._polish` keeps of one hypothesis: the pose, its visible
+    points, their consistency score, the (fitted) mesh in the normalised frame, the kept
+    render's silhouette overlap (None without one) and the fitted part's
+    ``(parameter, value)`` (None unless a part was fitted and kept)."""
+
+    similarity: Similarity
+    visible: torch.Tensor
+    score: float
+    mesh: TriangleMesh
+    overlap: float | None
+    fitted_part: tuple[str, float] | None
 
 
 def _has_template_topology(mesh, category: str) -> bool:
@@ -354,6 +371,65 @@ class PoseEstimator:
                 return similarity.apply(mesh.vertices.to(similarity.dtype))
         return visible_points(self._crop_renderer(intrinsics), similarity, mesh, observed)
 
+    def _polish(
+        self,
+        start: Hypothesis,
+        mesh: TriangleMesh,
+        observed: torch.Tensor,
+        intrinsics: Intrinsics,
+        category: str,
+        part,
+        pixels: PixelObservation,
+        axis: torch.Tensor | None,
+        seed: int,
+    ) -> _Polished:
+        """Render-and-compare from one of selection's hypotheses, and what is kept: its
+        fit (pose, stretched and part-moved mesh) when at least as render-consistent as
+        the start, else the start (with the start's render's silhouette overlap)."""
+        similarity, visible, score = start.similarity, start.visible, start.score
+        # cut by the image's border: what lies beyond keeps the template's shape
+        cut = touches_image_border(pixels, intrinsics)
+        with torch.enable_grad():
+            refinement = render_and_compare(
+                similarity,
+                mesh,
+                observed,
+                self._crop_renderer(intrinsics),
+                seed=seed,
+                axis=axis,
+                pixels=pixels,
+                stretch=STRETCH.get(category, "none") if self.stretch else "none",
+                part=part,
+                **({"part_lr": PART_STEP[category]} if category in PART_STEP else {}),
+                shape_prior=SHAPE_PRIOR.get(category, 0.0) if cut else 0.0,
+            )
+        refined, frame, moved = refinement.similarity, refinement.similarity, mesh
+        if refinement.part is not None:  # the part moved as fitted
+            moved = TriangleMesh(part.move(mesh.vertices, refinement.part), mesh.faces)
+        if refinement.stretch is not None:
+            frame = Affine.stretched(refined, refinement.stretch)
+        shape = moved
+        if refinement.stretch is not None or refinement.part is not None:
+            # the fitted mesh back in the normalised object frame
+            refined, shape = stretched_shape(
+                refined,
+                moved,
+                torch.ones(3) if refinement.stretch is None else refinement.stretch,
+            )
+        # (the unstretched mesh through the affine frame: the same surface; unless a part
+        # moved, the renderer keeps the BVH it holds)
+        seen = self.visible_points(frame, moved, observed.double(), intrinsics)
+        polished = consistency(seen, observed.double(), float(refined.scale)).score
+        if polished < score:  # keep the more render-consistent of the two
+            return _Polished(similarity, visible, score, mesh, refinement.start_overlap, None)
+        fitted_part = None
+        if refinement.part is not None and part.motion.parameter is not None:
+            fitted_part = (
+                part.motion.parameter,
+                part.parameter_value(refinement.part, refinement.stretch),
+            )
+        return _Polished(refined, seen, polished, shape, refinement.overlap, fitted_part)
+
     @torch.no_grad()
     def estimate_points(
         self,
@@ -467,48 +543,26 @@ class PoseEstimator:
                     part = replace(part, keep_box=True)
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
-                # cut by the image's border: what lies beyond keeps the template's shape
-                cut = touches_image_border(pixels, intrinsics)
-                with torch.enable_grad():
-                    refinement = render_and_compare(
-                        similarity,
-                        mesh,
-                        observed,
-                        self._crop_renderer(intrinsics),
-                        seed=seed,
-                        axis=axis,
-                        pixels=pixels,
-                        stretch=STRETCH.get(info.name, "none") if self.stretch else "none",
-                        part=part,
-                        **({"part_lr": PART_STEP[info.name]} if info.name in PART_STEP else {}),
-                        shape_prior=SHAPE_PRIOR.get(info.name, 0.0) if cut else 0.0,
-                    )
-                refined, frame, moved = refinement.similarity, refinement.similarity, mesh
-                if refinement.part is not None:  # the part moved as fitted
-                    moved = TriangleMesh(part.move(mesh.vertices, refinement.part), mesh.faces)
-                if refinement.stretch is not None:
-                    frame = Affine.stretched(refined, refinement.stretch)
-                shape = moved
-                if refinement.stretch is not None or refinement.part is not None:
-                    # the fitted mesh back in the normalised object frame
-                    refined, shape = stretched_shape(
-                        refined,
-                        moved,
-                        torch.ones(3) if refinement.stretch is None else refinement.stretch,
-                    )
-                overlap = refinement.start_overlap
-                # (the unstretched mesh through the affine frame: the same surface; unless
-                # a part moved, the renderer keeps the BVH it holds)
-                seen = self.visible_points(frame, moved, observed.double(), intrinsics)
-                polished = consistency(seen, observed.double(), float(refined.scale)).score
-                if polished >= score:  # keep the more render-consistent of the two
-                    similarity, visible, score, mesh = refined, seen, polished, shape
-                    overlap = refinement.overlap
-                    if refinement.part is not None and part.motion.parameter is not None:
-                        fitted_part = (
-                            part.motion.parameter,
-                            part.parameter_value(refinement.part, refinement.stretch),
-                        )
+                starts = [Hypothesis(similarity, visible, score, chosen.turn)]
+                if info.name not in HANDLE_CATEGORIES:  # a handle's turn overrides the score
+                    starts += runner_ups(chosen)  # close scores: polish them too
+                best_final, deformed_mesh = None, mesh
+                for start in starts:
+                    polished = self._polish(
+                        start, deformed_mesh, observed, intrinsics, info.name, part, pixels,
+                        axis, seed,
+                    )  # fmt: skip
+                    final = None
+                    if len(starts) > 1:  # the instance's score, as computed below
+                        final = consistency(
+                            polished.visible, observed.double(),
+                            float(polished.similarity.scale), self.score_tolerance,
+                        ).score * (1.0 if polished.overlap is None else polished.overlap)  # fmt: skip
+                    if best_final is None or final > best_final:
+                        best_final = final
+                        similarity, visible = polished.similarity, polished.visible
+                        mesh = polished.mesh
+                        overlap, fitted_part = polished.overlap, polished.fitted_part
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         score = consistency(

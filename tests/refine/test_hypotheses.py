@@ -13,8 +13,14 @@ from catpose.eval.baselines import UPRIGHT
 from catpose.geometry import Similarity, TriangleMesh, geodesic_angle
 from catpose.refine import (
     ICP_PASSES,
+    RUNNER_UP_DEGREES,
+    RUNNER_UP_MARGIN,
+    RUNNER_UPS,
+    Hypothesis,
+    Selection,
     find_handle,
     refine_with_icp,
+    runner_ups,
     select_hypothesis,
     turned,
     visible_points,
@@ -117,3 +123,59 @@ def test_selection_aligned_by_the_handle_recovers_the_side_without_turns(case):
     alone, _ = icp_from(wrong)
     kept = select_hypothesis(wrong, observed, icp_from, (), align=lambda pose: None)
     assert kept.turn == 0.0 and torch.allclose(kept.similarity.rotation, alone.rotation)
+
+
+def test_selection_lists_every_refined_hypothesis_in_the_order_tried(case):
+    mesh, truth, observed, icp_from = case
+    wrong = turned(truth, 180.0)
+    chosen = select_hypothesis(wrong, observed, icp_from, (90.0, 180.0, 270.0))
+    assert [h.turn for h in chosen.hypotheses] == [0.0, 90.0, 180.0, 270.0]
+    for hypothesis in chosen.hypotheses:  # each is ICP's result from its own start
+        start = wrong if hypothesis.turn == 0.0 else turned(wrong, hypothesis.turn)
+        refined, visible = icp_from(start)
+        assert torch.allclose(hypothesis.similarity.matrix(), refined.matrix(), atol=1e-12)
+        assert torch.equal(hypothesis.visible, visible)
+        assert hypothesis.score == chosen.scores[hypothesis.turn]
+    kept = next(h for h in chosen.hypotheses if h.turn == chosen.turn)
+    assert torch.equal(kept.similarity.matrix(), chosen.similarity.matrix())
+
+
+def _hypothesis(yaw_degrees: float, score: float, turn: float = 0.0) -> Hypothesis:
+    """A hypothesis at ``yaw_degrees`` about the camera's y axis (hand-made, no ICP)."""
+    pose = turned(Similarity.identity((), torch.float64), yaw_degrees)
+    return Hypothesis(pose, torch.zeros(0, 3, dtype=torch.float64), score, turn)
+
+
+def _selection(kept: Hypothesis, others: list[Hypothesis]) -> Selection:
+    everything = (kept, *others)
+    return Selection(kept.similarity, kept.visible, kept.score, kept.turn,
+                     {h.turn: h.score for h in everything}, everything)  # fmt: skip
+
+
+def test_runner_ups_are_the_close_scores_of_other_poses_best_first():
+    kept = _hypothesis(0.0, 0.50)
+    others = [
+        _hypothesis(90.0, 0.38, 90.0),  # 0.12 below: outside the margin
+        _hypothesis(180.0, 0.45, 180.0),  # 0.05 below, another pose: a runner-up
+        _hypothesis(270.0, 0.48, 270.0),  # 0.02 below: the first runner-up
+        _hypothesis(8.0, 0.49, 360.0),  # ICP brought it to the kept pose (8 deg away)
+    ]
+    selection = _selection(kept, others)
+    chosen = runner_ups(selection, margin=0.1, most=3, min_degrees=20.0)
+    assert [h.turn for h in chosen] == [270.0, 180.0]
+    assert [h.turn for h in runner_ups(selection, margin=0.1, most=1)] == [270.0]
+    assert runner_ups(selection, margin=0.1, most=0) == []
+    assert [h.turn for h in runner_ups(selection, margin=0.2, most=3)] == [270.0, 180.0, 90.0]
+    # a margin of 0.01 leaves only the near-duplicate, which is not another pose
+    assert runner_ups(selection, margin=0.01, most=3) == []
+    # two runner-ups at one pose: the better one only
+    twins = _selection(kept, [_hypothesis(180.0, 0.47, 90.0), _hypothesis(185.0, 0.46, 180.0)])
+    assert [h.turn for h in runner_ups(twins, margin=0.1, most=3)] == [90.0]
+
+
+def test_the_defaults_refine_one_runner_up_within_a_tenth():
+    assert (RUNNER_UP_MARGIN, RUNNER_UPS, RUNNER_UP_DEGREES) == (0.1, 1, 20.0)
+    kept = _hypothesis(0.0, 0.50)
+    selection = _selection(kept, [_hypothesis(90.0, 0.41, 90.0), _hypothesis(180.0, 0.44, 180.0)])
+    assert [h.turn for h in runner_ups(selection)] == [180.0]
+    assert runner_ups(_selection(kept, [])) == []

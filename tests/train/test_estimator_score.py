@@ -187,7 +187,9 @@ def rc_kept(monkeypatch):
     reported. Whether a fit is kept hangs on the untrained network's start (on an AMD
     EPYC, 2026-12-21: with the fixture's seed 1 none of four crops kept a stretch, with
     seed 2 the ray-cast bottle's body height was not kept); that render-and-compare fits
-    them is ``tests/refine/test_render_compare.py``'s."""
+    them is ``tests/refine/test_render_compare.py``'s. No runner-up is refined besides
+    the kept hypothesis (with its score at -1 every other would be): one fit is reported,
+    from the kept start."""
     import catpose.pipeline as pipeline
 
     select = pipeline.select_hypothesis
@@ -196,6 +198,7 @@ def rc_kept(monkeypatch):
         "select_hypothesis",
         lambda *args, **options: select(*args, **options)._replace(score=-1.0),
     )
+    monkeypatch.setattr(pipeline, "runner_ups", lambda selection: [])
 
 
 def _ray_cast(vertices: torch.Tensor, faces: torch.Tensor, camera):
@@ -482,3 +485,66 @@ def test_rc_puts_its_shape_prior_only_on_crops_the_image_border_cuts(stage_and_c
             estimator.estimate_points(observed, camera, category, seed=0, pixels=images)
             assert priors.pop() == (SHAPE_PRIOR.get(category, 0.0) if cut else 0.0)
     assert SHAPE_PRIOR["bottle"] > 0 and "can" not in SHAPE_PRIOR
+
+
+def test_rc_polishes_a_close_runner_up_and_keeps_it_when_it_explains_the_view_better(
+    stage_and_crops, monkeypatch
+):
+    """The template camera ray cast by trimesh at an upright pose turned by 40 deg;
+    selection made to keep ICP's refinement of that pose turned by a further 90 deg,
+    scored 0.05 above ICP's refinement of the true pose, its runner-up: ``rc`` refines
+    both, keeps the true one (within 5 deg and 2 cm of the pose the view was cast from)
+    and reports its score; with no runner-up refined it keeps the turned one (> 45 deg
+    off). The score of what it reports is the F-score times the overlap, at most the
+    F-score (as for any ``rc`` estimate)."""
+    import math
+
+    from scipy.spatial.transform import Rotation
+
+    import catpose.pipeline as pipeline
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Similarity, TriangleMesh, geodesic_angle
+    from catpose.refine import Hypothesis, Selection, consistency, turned
+    from catpose.shapes import template
+
+    stage, _ = stage_and_crops
+    camera_mesh = template("camera")
+    instance = TriangleMesh(camera_mesh.vertices.double(), camera_mesh.faces)
+    rotation = UPRIGHT @ torch.tensor(Rotation.from_euler("y", 40, degrees=True).as_matrix())
+    truth = Similarity(torch.tensor(0.3, dtype=torch.float64), rotation,
+                       torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+    intrinsics, observed, pixels = _ray_cast_observation(instance, truth)
+    margins = []
+
+    def select_the_turned_one(pose, points, refine, turns=(), align=None):
+        right, right_seen = refine(truth)
+        wrong, wrong_seen = refine(turned(truth, 90.0))
+        right_score = consistency(right_seen, points, float(right.scale)).score
+        wrong_score = right_score + 0.05
+        margins.append(math.degrees(float(geodesic_angle(wrong.rotation, truth.rotation))))
+        tried = (Hypothesis(right, right_seen, right_score, 0.0),
+                 Hypothesis(wrong, wrong_seen, wrong_score, 90.0))  # fmt: skip
+        return Selection(wrong, wrong_seen, wrong_score, 90.0,
+                         {0.0: right_score, 90.0: wrong_score}, tried)  # fmt: skip
+
+    monkeypatch.setattr(pipeline, "select_hypothesis", select_the_turned_one)
+    estimator = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "rc")
+
+    def estimate():
+        return estimator.estimate_points(observed, intrinsics, "camera", seed=0, pixels=pixels)
+
+    def off(result) -> tuple[float, float]:
+        degrees = math.degrees(float(geodesic_angle(result.similarity.rotation, truth.rotation)))
+        return degrees, float((result.similarity.translation - truth.translation).norm())
+
+    found = estimate()
+    assert margins[0] > 45.0  # the kept start is the turned pose
+    degrees, metres = off(found)
+    assert degrees < 5.0 and metres < 0.02, (degrees, metres)
+    expected = f_score_brute_force(
+        found.visible, observed, SCORE_TOLERANCE * found.similarity.scale
+    )
+    assert 0.0 < found.score <= expected + 1e-12
+    monkeypatch.setattr(pipeline, "runner_ups", lambda selection: [])
+    degrees, _ = off(estimate())
+    assert degrees > 45.0, degrees

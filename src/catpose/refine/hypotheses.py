@@ -16,10 +16,21 @@ from typing import NamedTuple
 
 import torch
 
-from catpose.geometry import Similarity, axis_angle_to_matrix
+from catpose.geometry import Similarity, axis_angle_to_matrix, geodesic_angle
 from catpose.refine.consistency import consistency
 
-__all__ = ["TURNS", "UPRIGHT_TURNS", "Selection", "select_hypothesis", "turned"]
+__all__ = [
+    "RUNNER_UP_DEGREES",
+    "RUNNER_UP_MARGIN",
+    "RUNNER_UPS",
+    "TURNS",
+    "UPRIGHT_TURNS",
+    "Hypothesis",
+    "Selection",
+    "runner_ups",
+    "select_hypothesis",
+    "turned",
+]
 
 TURNS: dict[str, tuple[float, ...]] = {"camera": (90.0, 180.0, 270.0)}
 """Turns (degrees about the object's +y) tried besides the network's pose, per category.
@@ -38,6 +49,40 @@ scenes (48 laptops) laptops at 10 deg / 5 cm went 35.7 -> 52.4 % (mAP) with the 
 and 45.8 % with all three turns, the other categories unchanged."""
 
 
+RUNNER_UP_MARGIN = 0.1
+"""How far below the kept hypothesis's score another may score and still be refined by
+render-and-compare as well (:func:`runner_ups`; ``refine="rc"``). ICP's consistency
+often ranks a camera's right turn a little below a wrong one: on the 139-instance
+demo-spec development set, 5 of the 6 cameras outside 10 deg / 5 cm had a hypothesis
+within 10-22 deg and 1.5 cm of the truth that scored 0.02-0.05 below the kept one (one
+0.12 below), and render-and-compare lifts a right pose's score to 0.6-0.85 but not a
+wrong one's."""
+
+RUNNER_UP_DEGREES = 20.0
+"""A runner-up must differ from the kept pose (and from every runner-up before it) by
+more than this rotation: two turns that ICP brought to the same pose are refined once."""
+
+RUNNER_UPS = 1
+"""Most runner-ups refined besides the kept hypothesis (each costs one more
+render-and-compare: a camera's is ~0.2 s on 2 cores)."""
+
+
+class Hypothesis(NamedTuple):
+    """One refined start of :func:`select_hypothesis`.
+
+    Attributes:
+        similarity: Its refined pose.
+        visible: ``(R, 3)`` the refined pose's rendered visible points (camera frame).
+        score: Their consistency score.
+        turn: The turn (degrees) it started from (0: the network's pose).
+    """
+
+    similarity: Similarity
+    visible: torch.Tensor
+    score: float
+    turn: float
+
+
 class Selection(NamedTuple):
     """Attributes:
     similarity: The kept pose.
@@ -45,6 +90,7 @@ class Selection(NamedTuple):
     score: Its consistency score.
     turn: The turn (degrees) it started from (0: the network's pose).
     scores: ``{turn: score}`` of every hypothesis.
+    hypotheses: Every refined start, in the order they were tried (an aligned pose last).
     """
 
     similarity: Similarity
@@ -52,6 +98,7 @@ class Selection(NamedTuple):
     score: float
     turn: float
     scores: dict[float, float]
+    hypotheses: tuple[Hypothesis, ...] = ()
 
 
 def turned(pose: Similarity, degrees: float, centre: torch.Tensor | None = None) -> Similarity:
@@ -91,12 +138,13 @@ def select_hypothesis(
         The :class:`Selection`; ties keep the earlier hypothesis (the network's first).
         An aligned pose's ``turn`` is the kept turn plus ``align``'s, modulo 360.
     """
-    best, scores = None, {}
+    best, scores, tried = None, {}, []
     for turn in (0.0, *turns):
         start = pose if turn == 0.0 else turned(pose, turn)
         refined, visible = refine(start)
         score = consistency(visible, observed, float(refined.scale)).score
         scores[turn] = score
+        tried.append(Hypothesis(refined, visible, score, turn))
         if best is None or score > best.score:
             best = Selection(refined, visible, score, turn, {})
     aligned = None if align is None else align(best.similarity)
@@ -106,5 +154,39 @@ def select_hypothesis(
         turn = (best.turn + turn) % 360.0
         score = consistency(visible, observed, float(refined.scale)).score
         scores[turn] = score
+        tried.append(Hypothesis(refined, visible, score, turn))
         best = Selection(refined, visible, score, turn, {})
-    return best._replace(scores=scores)
+    return best._replace(scores=scores, hypotheses=tuple(tried))
+
+
+def runner_ups(
+    selection: Selection,
+    margin: float = RUNNER_UP_MARGIN,
+    most: int = RUNNER_UPS,
+    min_degrees: float = RUNNER_UP_DEGREES,
+) -> list[Hypothesis]:
+    """The other hypotheses worth refining further: those scoring at most ``margin``
+    below the kept one, best first, each turned by more than ``min_degrees`` from the kept
+    pose and from every one listed before it, at most ``most``.
+
+    Args:
+        selection: :func:`select_hypothesis`'s result (its ``hypotheses``).
+        margin: Score distance below ``selection.score`` (>= 0).
+        most: How many at most (0: none).
+        min_degrees: Rotation (degrees) that makes two refined poses different.
+
+    Returns:
+        The runner-ups (the kept pose itself is never among them).
+    """
+    kept = [selection.similarity.rotation.double()]
+    ranked = sorted(selection.hypotheses, key=lambda h: -h.score)  # stable: earlier first
+    chosen = []
+    for hypothesis in ranked:
+        if len(chosen) >= most or hypothesis.score < selection.score - margin:
+            break
+        rotation = hypothesis.similarity.rotation.double()
+        apart = [math.degrees(float(geodesic_angle(r, rotation))) for r in kept]
+        if min(apart) > min_degrees:
+            chosen.append(hypothesis)
+            kept.append(rotation)
+    return chosen
