@@ -185,3 +185,39 @@ def test_icp_rejects_a_batch_of_axes_and_reports_a_degenerate_fit():
         icp(points, points, axis=torch.ones(2, 3, dtype=torch.float64))
     with pytest.raises(DegenerateInputError, match="degenerated"):
         icp(torch.zeros(5, 3, dtype=torch.float64), points, estimate_scale=True)
+
+
+def test_icp_queries_its_neighbours_on_one_thread_and_restores_torchs_count(
+    model_points, monkeypatch
+):
+    """pykdtree's queries run on torch's OpenMP pool: ICP runs them single-threaded (two
+    threads contended with Dr.Jit's workers in the pipeline) and leaves torch's thread
+    count as it was; the neighbours are scipy's cKDTree's (exact)."""
+    import importlib
+
+    from scipy.spatial import cKDTree
+
+    module = importlib.import_module("catpose.geometry.icp")
+    threads_seen, exact = [], []
+
+    class Recording(module.KDTree):
+        def query(self, points, *args, **options):
+            threads_seen.append(torch.get_num_threads())
+            found, index = super().query(points, *args, **options)
+            reference, reference_index = cKDTree(self.data.reshape(-1, 3)).query(points)
+            exact.append(
+                np.array_equal(found, reference) and np.array_equal(index, reference_index)
+            )
+            return found, index
+
+    monkeypatch.setattr(module, "KDTree", Recording)
+    dst = _perturbation().apply(model_points[model_points[:, 0] > 0])
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        icp_detailed(model_points, dst, estimate_scale=True, max_iterations=5)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert threads_seen and set(threads_seen) == {1}
+    assert all(exact)

@@ -2,10 +2,13 @@
 
 The nearest neighbours of each iteration come from ``pykdtree`` (exact, as scipy's
 ``cKDTree``: on 350 ICP runs recorded from the pipeline, 13226 iterations, the same
-results to the last bit, in 0.71 of the time: 6.2 against 8.7 s on an AMD EPYC, 2
-cores). Its queries run on OpenMP threads; with torch loaded first (``catpose`` always
-loads it) they are torch's own OpenMP pool, so ``torch.set_num_threads`` and
-:func:`catpose.backend.serial_torch` govern them too.
+results to the last bit). Its queries run on OpenMP threads, with torch loaded first
+(``catpose`` always loads it) on torch's own pool, so ICP runs with torch single-threaded
+(:func:`catpose.backend.serial_torch`): inside the pipeline, where Dr.Jit's renders come
+between the ICP runs, two threads contended with Dr.Jit's workers. Measured inside
+``catpose eval --methods ours+rc`` on a 93-instance development set (AMD EPYC, 2 cores,
+the same 13226 iterations): scipy 0.68-0.82 ms an iteration, pykdtree on two threads
+0.62-0.65, on one 0.50-0.51.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 import torch
 from pykdtree.kdtree import KDTree
 
+from catpose import backend
 from catpose.errors import DegenerateInputError, InputError
 from catpose.geometry._checks import check_finite, check_tensor
 from catpose.geometry.similarity import Similarity
@@ -94,6 +98,26 @@ def icp_detailed(
     axis: torch.Tensor | None = None,
 ) -> ICPResult:
     """Align ``src`` onto ``dst`` by point-to-point ICP; see :func:`icp`."""
+    with backend.serial_torch():  # pykdtree's queries on one thread (module docstring)
+        return _icp_detailed(
+            src, dst, init, estimate_scale, max_iterations, tolerance, direction, overlap,
+            max_distance, axis,
+        )  # fmt: skip
+
+
+def _icp_detailed(
+    src: torch.Tensor,
+    dst: torch.Tensor,
+    init: Similarity | None = None,
+    estimate_scale: bool = False,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    tolerance: float = 1e-6,
+    direction: Direction = "dst_to_src",
+    overlap: float = 0.9,
+    max_distance: float | None = None,
+    axis: torch.Tensor | None = None,
+) -> ICPResult:
+    """:func:`icp_detailed` (torch's thread count as the caller left it)."""
     check_tensor(src, "src", (3,))
     check_tensor(dst, "dst", (3,))
     if src.dim() != 2 or dst.dim() != 2:
