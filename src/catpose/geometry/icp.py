@@ -51,14 +51,26 @@ class ICPResult(NamedTuple):
     converged: bool
 
 
+def _turn_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(I, [a]_x, a a^T)`` of the unit ``axis``: Rodrigues' terms, built once a run."""
+    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3), cross, np.outer(axis, axis)
+
+
 def _fit(
-    x: np.ndarray, y: np.ndarray, estimate_scale: bool, axis: np.ndarray | None
+    x: np.ndarray,
+    y: np.ndarray,
+    estimate_scale: bool,
+    axis: np.ndarray | None,
+    basis: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Least-squares ``(s, R, t)`` with ``y ~ s R x + t`` for ``(K, 3)`` float64 pairs
     (unit weights): :func:`~catpose.geometry.umeyama.umeyama`'s closed forms, in NumPy
     and from the 3x3 ``M = sum xc yc^T`` of the centred pairs, because ICP solves one
-    small problem per iteration and torch's per-call overhead dominated it."""
-    mean_x, mean_y = x.mean(0), y.mean(0)
+    small problem per iteration and torch's per-call overhead dominated it. ``basis``:
+    :func:`_turn_basis` of ``axis`` (built here when None). The means are ``sum / K``,
+    which is what ``np.mean`` computes, without its Python wrapper."""
+    mean_x, mean_y = x.sum(0) / x.shape[0], y.sum(0) / y.shape[0]
     xc = x - mean_x
     m = xc.T @ (y - mean_y)
     if axis is None:
@@ -72,14 +84,9 @@ def _fit(
         cosine = np.trace(m) - axis @ m @ axis
         sine = axis @ np.array([m[1, 2] - m[2, 1], m[2, 0] - m[0, 2], m[0, 1] - m[1, 0]])
         angle = np.arctan2(sine, cosine)
-        cross = np.array(
-            [[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]
-        )
-        rotation = (
-            np.cos(angle) * np.eye(3)
-            + np.sin(angle) * cross
-            + (1.0 - np.cos(angle)) * np.outer(axis, axis)
-        )
+        identity, cross, outer = _turn_basis(axis) if basis is None else basis
+        cos = np.cos(angle)
+        rotation = cos * identity + np.sin(angle) * cross + (1.0 - cos) * outer
     # s = sum (R xc) . yc / sum |xc|^2 = tr(R M) / tr(xc^T xc)
     scale = float(np.trace(rotation @ m) / np.einsum("ij,ij->", xc, xc)) if estimate_scale else 1.0
     return scale, rotation, mean_y - scale * rotation @ mean_x
@@ -162,6 +169,7 @@ def _icp_detailed(
     src_tree = KDTree(x) if direction in ("dst_to_src", "symmetric") else None
     dst_tree = KDTree(y) if direction in ("src_to_dst", "symmetric") else None
     extent = float(np.linalg.norm(y.max(0) - y.min(0))) or 1.0
+    basis = None if unit_axis is None else _turn_basis(unit_axis)
     previous = error = float("inf")
     converged = False
     iterations = 0
@@ -187,28 +195,33 @@ def _icp_detailed(
             pairs_x.append(x)
             pairs_y.append(y[index])
             distances.append(found**2)
-        pair_x, pair_y = np.concatenate(pairs_x), np.concatenate(pairs_y)
-        dist = np.concatenate(distances)
-        keep = np.ones(dist.shape[0], dtype=bool)
-        if overlap < 1:
+        if len(distances) == 1:  # one direction: nothing to join
+            pair_x, pair_y, dist = pairs_x[0], pairs_y[0], distances[0]
+        else:
+            pair_x, pair_y = np.concatenate(pairs_x), np.concatenate(pairs_y)
+            dist = np.concatenate(distances)
+        if overlap < 1:  # at least 3 of the >= 3 pairs
             count = max(3, int(round(overlap * dist.shape[0])))
-            keep[:] = False
+            keep = np.zeros(dist.shape[0], dtype=bool)
             keep[np.argpartition(dist, count - 1)[:count]] = True
+        else:
+            keep = np.ones(dist.shape[0], dtype=bool)
         if max_distance is not None:
             keep &= dist <= max_distance * max_distance
-        if int(keep.sum()) < 3:
-            raise InputError(
-                "icp: fewer than 3 correspondences within max_distance; the clouds do "
-                "not overlap under the initial transform"
-            )
-        error = float(dist[keep].mean())
+            if int(keep.sum()) < 3:
+                raise InputError(
+                    "icp: fewer than 3 correspondences within max_distance; the clouds do "
+                    "not overlap under the initial transform"
+                )
+        kept = dist[keep]
+        error = float(kept.sum() / kept.shape[0])
         if previous < float("inf") and abs(previous - error) <= tolerance * max(previous, 1e-30):
             converged = True
             break
         previous = error
         with np.errstate(invalid="ignore", divide="ignore"):
             new_scale, new_rotation, new_translation = _fit(
-                pair_x[keep], pair_y[keep], estimate_scale, unit_axis
+                pair_x[keep], pair_y[keep], estimate_scale, unit_axis, basis
             )
         if not (np.isfinite(new_scale) and np.isfinite(new_translation).all()):
             raise DegenerateInputError(
