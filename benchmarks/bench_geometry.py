@@ -1,8 +1,9 @@
 """Speed and memory of the point-cloud primitives, as ratios to baselines run here.
 
 Baselines: ``torch.cdist`` + ``min``/``topk`` on the full distance matrix (the fastest
-plain-torch approach, but its memory grows with N*M), and a Python loop of
-per-group Umeyama fits for the batched solver.
+plain-torch approach, but its memory grows with N*M), a Python loop of per-group
+Umeyama fits for the batched solver, and for ICP (``icp_detailed``, its neighbours by
+``pykdtree``) the same ICP with scipy's ``cKDTree`` in their place.
 
     .venv/bin/python benchmarks/bench_geometry.py
 """
@@ -10,15 +11,20 @@ per-group Umeyama fits for the batched solver.
 from __future__ import annotations
 
 import argparse
+import importlib
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from timing import best_time
 
 from catpose.geometry import (
+    Similarity,
+    axis_angle_to_matrix,
     ball_query,
     chamfer_distance,
     farthest_point_sampling,
+    icp_detailed,
     knn,
     umeyama,
 )
@@ -84,6 +90,29 @@ def main() -> None:
     base = best_time(looped, 1)
     ours = best_time(lambda: umeyama(src, dst), args.repeats)
     rows.append((f"umeyama {32 * groups} groups of 40, batched", ours, base, "python loop"))
+
+    # ICP as select runs it: ~900 visible model points, 512 observed ones, scaled, about
+    # an axis; 60 iterations either way (tolerance 0)
+    model = torch.rand(900, 3, generator=gen, dtype=torch.float64) - 0.5
+    turn = Similarity(torch.tensor(1.05, dtype=torch.float64),
+                      axis_angle_to_matrix(torch.tensor([0.0, 0.2, 0.0], dtype=torch.float64)),
+                      torch.tensor([0.02, 0.0, 0.01], dtype=torch.float64))  # fmt: skip
+    observed = turn.apply(model[model[:, 0] > -0.2][:512])
+    up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+    icp_module = importlib.import_module("catpose.geometry.icp")
+
+    def run_icp():
+        return icp_detailed(model, observed, estimate_scale=True, max_iterations=60,
+                            tolerance=0.0, axis=up)  # fmt: skip
+
+    ours = best_time(run_icp, args.repeats)
+    kdtree = icp_module.KDTree
+    icp_module.KDTree = cKDTree
+    try:
+        base = best_time(run_icp, args.repeats)
+    finally:
+        icp_module.KDTree = kdtree
+    rows.append(("icp 60 it., 512 onto 900 points", ours, base, "scipy cKDTree"))
 
     print(f"threads={args.threads}; best of {args.repeats}")
     print(f"{'case':40s} {'ours ms':>9s} {'baseline ms':>12s} {'ratio':>7s}  baseline")
