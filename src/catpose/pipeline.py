@@ -71,7 +71,9 @@ network's pose and its turns about the object's up axis (Ours+select), and
 render-and-compare (Ours+rc): selection's kept hypothesis refined by Adam through the
 estimator's differentiable renderer on the per-pixel objective
 (:func:`catpose.refine.pixel_loss`: robust depth residual, silhouette against the
-observed mask, occluders skipped), kept when it is at least as render-consistent."""
+observed mask, occluders skipped), kept when it is at least as render-consistent; for
+cameras and upright laptops a close runner-up hypothesis is refined too and the one with
+the higher final score kept (:func:`catpose.refine.runner_ups`)."""
 
 DEFAULT_REFINEMENT = "rc"
 """The measured best, by a small margin. Over two training draws of the demo model

@@ -11,7 +11,8 @@ evaluation).
   differentiable renderer, and on the mesh's stretch along its axes (:data:`STRETCH`,
   :func:`stretched_shape`) and its movable part (:data:`PARTS`: the laptop's lid, the
   bottle's shoulder, the bowl's taper, the camera's lens with the mesh's box kept,
-  :data:`BOXED_PARTS`).
+  :data:`BOXED_PARTS`); from :func:`runner_ups` of the selection too (cameras, upright
+  laptops), the one with the higher final score kept.
 - :func:`support_plane`, :func:`upright`: the table's normal as the objects' up axis;
   with it, both refinements start upright and rotate only about it.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
