@@ -13,6 +13,7 @@ the same 13226 iterations): scipy 0.68-0.82 ms an iteration, pykdtree on two thr
 
 from __future__ import annotations
 
+import functools
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -92,6 +93,19 @@ def _fit(
     return scale, rotation, mean_y - scale * rotation @ mean_x
 
 
+def _one_thread(function):
+    """Run ``function`` with torch single-threaded (pykdtree's queries: the module
+    docstring), torch's thread count restored after."""
+
+    @functools.wraps(function)
+    def run(*args, **options):
+        with backend.serial_torch():
+            return function(*args, **options)
+
+    return run
+
+
+@_one_thread
 def icp_detailed(
     src: torch.Tensor,
     dst: torch.Tensor,
@@ -105,26 +119,6 @@ def icp_detailed(
     axis: torch.Tensor | None = None,
 ) -> ICPResult:
     """Align ``src`` onto ``dst`` by point-to-point ICP; see :func:`icp`."""
-    with backend.serial_torch():  # pykdtree's queries on one thread (module docstring)
-        return _icp_detailed(
-            src, dst, init, estimate_scale, max_iterations, tolerance, direction, overlap,
-            max_distance, axis,
-        )  # fmt: skip
-
-
-def _icp_detailed(
-    src: torch.Tensor,
-    dst: torch.Tensor,
-    init: Similarity | None = None,
-    estimate_scale: bool = False,
-    max_iterations: int = DEFAULT_MAX_ITERATIONS,
-    tolerance: float = 1e-6,
-    direction: Direction = "dst_to_src",
-    overlap: float = 0.9,
-    max_distance: float | None = None,
-    axis: torch.Tensor | None = None,
-) -> ICPResult:
-    """:func:`icp_detailed` (torch's thread count as the caller left it)."""
     check_tensor(src, "src", (3,))
     check_tensor(dst, "dst", (3,))
     if src.dim() != 2 or dst.dim() != 2:
