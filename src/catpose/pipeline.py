@@ -384,13 +384,12 @@ class PoseEstimator:
         pixels: PixelObservation,
         axis: torch.Tensor | None,
         seed: int,
+        shape_prior: float,
     ) -> _Polished:
         """Render-and-compare from one of selection's hypotheses, and what is kept: its
         fit (pose, stretched and part-moved mesh) when at least as render-consistent as
         the start, else the start (with the start's render's silhouette overlap)."""
         similarity, visible, score = start.similarity, start.visible, start.score
-        # cut by the image's border: what lies beyond keeps the template's shape
-        cut = touches_image_border(pixels, intrinsics)
         with torch.enable_grad():
             refinement = render_and_compare(
                 similarity,
@@ -403,7 +402,7 @@ class PoseEstimator:
                 stretch=STRETCH.get(category, "none") if self.stretch else "none",
                 part=part,
                 **({"part_lr": PART_STEP[category]} if category in PART_STEP else {}),
-                shape_prior=SHAPE_PRIOR.get(category, 0.0) if cut else 0.0,
+                shape_prior=shape_prior,
             )
         refined, frame, moved = refinement.similarity, refinement.similarity, mesh
         if refinement.part is not None:  # the part moved as fitted
@@ -545,6 +544,9 @@ class PoseEstimator:
                     part = replace(part, keep_box=True)
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
+                # cut by the image's border: what lies beyond keeps the template's shape
+                cut = touches_image_border(pixels, intrinsics)
+                shape_prior = SHAPE_PRIOR.get(info.name, 0.0) if cut else 0.0
                 starts = [Hypothesis(similarity, visible, score, chosen.turn)]
                 if info.name not in HANDLE_CATEGORIES:  # a handle's turn overrides the score
                     starts += runner_ups(chosen)  # close scores: polish them too
@@ -552,7 +554,7 @@ class PoseEstimator:
                 for start in starts:
                     polished = self._polish(
                         start, deformed_mesh, observed, intrinsics, info.name, part, pixels,
-                        axis, seed,
+                        axis, seed, shape_prior,
                     )  # fmt: skip
                     final = None
                     if len(starts) > 1:  # the instance's score, as computed below

@@ -201,10 +201,14 @@ def test_icp_queries_its_neighbours_on_one_thread_and_restores_torchs_count(
     threads_seen, exact = [], []
 
     class Recording(module.KDTree):
+        def __init__(self, points, *args, **options):
+            super().__init__(points, *args, **options)
+            self.reference = cKDTree(points)
+
         def query(self, points, *args, **options):
             threads_seen.append(torch.get_num_threads())
             found, index = super().query(points, *args, **options)
-            reference, reference_index = cKDTree(self.data.reshape(-1, 3)).query(points)
+            reference, reference_index = self.reference.query(points)
             exact.append(
                 np.array_equal(found, reference) and np.array_equal(index, reference_index)
             )
