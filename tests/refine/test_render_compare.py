@@ -460,3 +460,43 @@ def test_a_shape_prior_keeps_the_stretch_at_rest():
     assert float(held.stretch.log().abs().max()) < 0.01, held.stretch
     free = render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)
     assert float(free.stretch[0] / free.stretch[1]) > 1.1, free.stretch
+
+
+def test_patience_stops_a_refinement_only_after_its_fewest_steps():
+    """From the truth of the ray-cast can of :func:`_stretched_can` (with its true shape:
+    nothing left to fit) and a patience of 1: with ``min_iterations=1`` the refinement
+    stops at the first step that is not 1 % below the best loss before it (the rule
+    applied by hand to the returned losses); with ``min_iterations=9`` it takes at least
+    9 steps; ``iterations`` still caps both."""
+    _, truth, stretched, observed, pixels = _stretched_can()
+    options = dict(axis=truth.rotation[:, 1], pixels=pixels, patience=1, iterations=40)
+
+    def refined(**more):
+        return render_and_compare(
+            truth, stretched, observed, _crops("mitsuba"), **{**options, **more}
+        )
+
+    eager = refined(min_iterations=1)
+    losses = eager.losses
+    first_stall = next(
+        k for k in range(2, len(losses) + 1) if not losses[k - 1] < 0.99 * min(losses[: k - 1])
+    )
+    assert eager.iterations == first_stall == len(losses) < 9, losses
+    patient = refined(min_iterations=9)
+    assert 9 <= patient.iterations == len(patient.losses) <= 40
+    assert patient.losses[: eager.iterations] == losses  # the same steps until then
+    assert refined(min_iterations=12, iterations=3).iterations == 3
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"min_iterations": 0}, {"patience": 0}, {"iterations": 0}, {"min_iterations": 2.5}],
+)
+def test_refinement_refuses_step_counts_below_one(options):
+    from catpose.errors import InputError
+
+    mesh = template("can")
+    truth, observed, _ = _case(mesh)
+    name = next(iter(options))
+    with pytest.raises(InputError, match=f"{name} must be an integer >= 1"):
+        render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)

@@ -49,6 +49,7 @@ from catpose.refine.pixels import (
 )
 from catpose.refine.render_compare import (
     BOXED_PARTS,
+    MIN_ITERATIONS,
     PART_STEP,
     PARTS,
     SHAPE_PRIOR,
@@ -72,6 +73,7 @@ __all__ = [
     "Handle",
     "Hypothesis",
     "ICP_PASSES",
+    "MIN_ITERATIONS",
     "NETWORK_SCALE",
     "PARTS",
     "PART_STEP",

@@ -13,7 +13,7 @@ renderer. Two objectives:
   the coverage-weighted geometric-consistency Chamfer (the training loss).
 
 Stops after ``iterations`` or when the loss has not improved by 1 % for ``patience``
-iterations; returns the best pose. Given the up axis (the supporting plane's normal) the
+iterations, but not before :data:`MIN_ITERATIONS`; returns the best pose. Given the up axis (the supporting plane's normal) the
 rotation correction is a turn about it only, so an upright start stays upright.
 
 With ``stretch`` the shape is fitted too: the mesh is stretched along its own axes
@@ -51,6 +51,7 @@ from catpose.shapes.parts import TemplatePart
 __all__ = [
     "BOXED_PARTS",
     "DEPTH_SCALE",
+    "MIN_ITERATIONS",
     "OCCLUSION_MARGIN",
     "PARTS",
     "PART_STEP",
@@ -68,6 +69,25 @@ __all__ = [
 DEPTH_SCALE = 0.01
 """Scale (metres) of the robust depth residual: Cauchy ``log(1 + (r / s)^2)``, quadratic
 below ~1 cm and logarithmic above (a mis-segmented or noisy pixel cannot dominate)."""
+
+MIN_ITERATIONS = 12
+"""The fewest steps :func:`render_and_compare` takes before its patience may stop it.
+Adam's first steps move every correction by about its whole step size at once (the
+bias-corrected first moment over the root of the second is +-1), and that kick raises the
+loss at step 2 in most refinements (a can of the 139-instance demo-spec development set
+below: 0.29 -> 0.47). With only the patience of 5, a refinement that needed more than five
+steps to come back 1 % below its start stopped at step 6 and returned the start unchanged:
+10 of that set's 139 instances, most of them where DeformNet's deformed mesh is further
+from the instance than the template (cans' shape Chamfer distance 0.67 / 0.70 against the
+template's 0.50 / 0.51, a bowl 2.99 against 2.65). Measured with the demo model on the
+three development sets of :data:`catpose.refine.NETWORK_SCALE` (demo-spec 414 / 139
+instances, tabletop-spec 93), Ours+rc without -> with 12: shape CD (x1e-3) 2.315 -> 2.234,
+1.710 -> 1.679 and 2.558 -> 2.505 (bottles 2.20 -> 2.04, 1.39 -> 1.40, 2.28 -> 2.04;
+cameras 4.57 -> 4.54, 3.98 -> 3.95, 5.65 -> 5.89), IoU75 60.1 -> 60.6, 75.0 -> 75.1,
+60.8 -> 61.8, 10 deg / 5 cm 83.7 -> 83.6, 93.2 -> 93.2, 77.1 -> 77.2, the score's AUC
+0.91 -> 0.89, 0.86 -> 0.86, 0.85 -> 0.84; timed in pairs (each instance of the 139 set run
+both ways, alternately first) the refinement took 1.005x the time. On the 139 / 93 sets 8
+gave CD 1.702 / 2.509 and 16 1.649 / 2.445 (about a tenth more time, not timed in pairs)."""
 
 OCCLUSION_MARGIN = 0.02
 """A pixel outside the instance mask whose observed depth is nearer than the render's by
@@ -330,6 +350,7 @@ def render_and_compare(
     scale_lr: float = 0.01,
     patience: int = 5,
     seed: int = 0,
+    min_iterations: int = MIN_ITERATIONS,
     axis: torch.Tensor | None = None,
     pixels: PixelObservation | None = None,
     stretch: str = "none",
@@ -354,6 +375,8 @@ def render_and_compare(
             0.07 %, and on the demo's and the tabletop test scenes came out 1.3-1.8
             points lower at 10 deg / 5 cm with no time saved: not adopted.
         patience: Steps without a 1 % improvement before stopping.
+        min_iterations: Steps always taken (unless ``iterations`` is smaller) before the
+            patience may stop the refinement (:data:`MIN_ITERATIONS`).
         seed: Monte Carlo seed of the renders.
         axis: ``(3,)`` camera-frame direction: the rotation is corrected only by a turn
             about it (through the object's origin); None corrects it freely.
@@ -374,11 +397,16 @@ def render_and_compare(
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
+            ``iterations``, ``patience`` or ``min_iterations`` is below 1;
             ``shape_prior`` is negative or NaN;
             ``mesh`` does not have ``part``'s template's vertex count.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
+    for name, count in (("iterations", iterations), ("patience", patience),
+                        ("min_iterations", min_iterations)):  # fmt: skip
+        if not (isinstance(count, int) and count >= 1):
+            raise InputError(f"{name} must be an integer >= 1, got {count!r}")
     if stretch not in STRETCH_MODES:
         raise InputError(f"stretch must be one of {STRETCH_MODES}, got {stretch!r}")
     if not shape_prior >= 0:
@@ -477,7 +505,7 @@ def render_and_compare(
                     best_render = out if step > 1 else None
             else:
                 stall += 1
-                if stall >= patience:
+                if stall >= patience and step >= min_iterations:
                     break
             optimizer.zero_grad()
             loss.backward()
