@@ -13,8 +13,9 @@ renderer. Two objectives:
   the coverage-weighted geometric-consistency Chamfer (the training loss).
 
 Stops after ``iterations`` or when the loss has not improved by 1 % for ``patience``
-iterations, but not before :data:`MIN_ITERATIONS`; returns the best pose. Given the up axis (the supporting plane's normal) the
-rotation correction is a turn about it only, so an upright start stays upright.
+iterations, but not before :data:`MIN_ITERATIONS`; returns the best pose. Given the up
+axis (the supporting plane's normal) the rotation correction is a turn about it only, so
+an upright start stays upright.
 
 With ``stretch`` the shape is fitted too: the mesh is stretched along its own axes
 (:data:`STRETCH_MODES`; the renders pose it by an affine map,
@@ -350,7 +351,6 @@ def render_and_compare(
     scale_lr: float = 0.01,
     patience: int = 5,
     seed: int = 0,
-    min_iterations: int = MIN_ITERATIONS,
     axis: torch.Tensor | None = None,
     pixels: PixelObservation | None = None,
     stretch: str = "none",
@@ -358,6 +358,7 @@ def render_and_compare(
     part: TemplatePart | None = None,
     part_lr: float = 0.02,
     shape_prior: float = 0.0,
+    min_iterations: int = MIN_ITERATIONS,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -375,8 +376,6 @@ def render_and_compare(
             0.07 %, and on the demo's and the tabletop test scenes came out 1.3-1.8
             points lower at 10 deg / 5 cm with no time saved: not adopted.
         patience: Steps without a 1 % improvement before stopping.
-        min_iterations: Steps always taken (unless ``iterations`` is smaller) before the
-            patience may stop the refinement (:data:`MIN_ITERATIONS`).
         seed: Monte Carlo seed of the renders.
         axis: ``(3,)`` camera-frame direction: the rotation is corrected only by a turn
             about it (through the object's origin); None corrects it freely.
@@ -394,6 +393,8 @@ def render_and_compare(
             objective gains it times the sum of the stretch factors' squared logs and
             the part's squared motion as a fraction of its range (:data:`SHAPE_PRIOR`;
             0: none).
+        min_iterations: Steps always taken (unless ``iterations`` is smaller) before the
+            patience may stop the refinement (:data:`MIN_ITERATIONS`).
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
