@@ -87,8 +87,9 @@ instances, tabletop-spec 93), Ours+rc without -> with 12: shape CD (x1e-3) 2.315
 cameras 4.57 -> 4.54, 3.98 -> 3.95, 5.65 -> 5.89), IoU75 60.1 -> 60.6, 75.0 -> 75.1,
 60.8 -> 61.8, 10 deg / 5 cm 83.7 -> 83.6, 93.2 -> 93.2, 77.1 -> 77.2, the score's AUC
 0.91 -> 0.89, 0.86 -> 0.86, 0.85 -> 0.84; timed in pairs (each instance of the 139 set run
-both ways, alternately first) the refinement took 1.005x the time. On the 139 / 93 sets 8
-gave CD 1.702 / 2.509 and 16 1.649 / 2.445 (about a tenth more time, not timed in pairs)."""
+both ways, alternately first) the refinement took 1.005x the time. 8 gave CD 1.702 /
+2.509 on the 139 / 93 sets; 16 gave 2.186 / 1.649 / 2.445 on the three (IoU75 62.3 on the
+414 set) at 1.064x the time of 12 (in pairs): more steps, better shapes, at a cost."""
 
 OCCLUSION_MARGIN = 0.02
 """A pixel outside the instance mask whose observed depth is nearer than the render's by
