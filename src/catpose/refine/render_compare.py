@@ -78,9 +78,10 @@ bias-corrected first moment over the root of the second is +-1), and that kick r
 loss at step 2 in most refinements (a can of the 139-instance demo-spec development set
 below: 0.29 -> 0.47). With only the patience of 5, a refinement that needed more than five
 steps to come back 1 % below its start stopped at step 6 and returned the start unchanged:
-10 of that set's 139 instances, most of them where DeformNet's deformed mesh is further
-from the instance than the template (cans' shape Chamfer distance 0.67 / 0.70 against the
-template's 0.50 / 0.51, a bowl 2.99 against 2.65). Measured with the demo model on the
+5 of that set's 77 bottles, bowls and cans (the categories traced), 4 of them where
+DeformNet's deformed mesh is further from the instance than the template (cans' shape
+Chamfer distance 0.67 / 0.70 / 1.95 against the template's 0.50 / 0.51 / 1.58, a bowl
+2.99 against 2.65). Measured with the demo model on the
 three development sets of :data:`catpose.refine.NETWORK_SCALE` (demo-spec 414 / 139
 instances, tabletop-spec 93), Ours+rc without -> with 12: shape CD (x1e-3) 2.315 -> 2.234,
 1.710 -> 1.679 and 2.558 -> 2.505 (bottles 2.20 -> 2.04, 1.39 -> 1.40, 2.28 -> 2.04;
