@@ -25,6 +25,7 @@ from catpose.refine import (
     HANDLE_CATEGORIES,
     ICP_PASSES,
     NETWORK_SCALE,
+    PART_STARTS,
     PART_STEP,
     PARTS,
     SCORE_TOLERANCE,
@@ -42,6 +43,7 @@ from catpose.refine import (
     render_and_compare,
     runner_ups,
     select_hypothesis,
+    select_part_hypothesis,
     stretched_shape,
     support_plane,
     touches_image_border,
@@ -269,7 +271,10 @@ class PoseEstimator:
             the bottle's body height, the bowl's taper, the camera's lens length with the
             mesh's box kept, :data:`catpose.refine.BOXED_PARTS`:
             :func:`catpose.shapes.parts.template_part`); the reported mesh is the moved
-            one and :attr:`PoseResult.part` its parameter.
+            one and :attr:`PoseResult.part` its parameter. For the categories of
+            :data:`catpose.refine.PART_STARTS` (the laptop) selection also starts from
+            the part moved by those motions (:func:`catpose.refine.select_part_hypothesis`)
+            and the fit from the kept one.
 
     Raises:
         ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.
@@ -385,11 +390,19 @@ class PoseEstimator:
         axis: torch.Tensor | None,
         seed: int,
         shape_prior: float,
+        part_start: float | None = None,
     ) -> _Polished:
         """Render-and-compare from one of selection's hypotheses, and what is kept: its
         fit (pose, stretched and part-moved mesh) when at least as render-consistent as
-        the start, else the start (with the start's render's silhouette overlap)."""
+        the start, else the start (with the start's render's silhouette overlap).
+        ``mesh`` is the unmoved mesh; ``part_start`` the part's motion of the
+        hypothesis's mesh (None: unmoved)."""
         similarity, visible, score = start.similarity, start.visible, start.score
+        start_mesh, start_part = mesh, None
+        if part is not None and part_start is not None and part_start != part.at_rest:
+            start_mesh = TriangleMesh(part.move(mesh.vertices, part_start), mesh.faces)
+            if part.motion.parameter is not None:
+                start_part = (part.motion.parameter, part.parameter_value(part_start))
         with torch.enable_grad():
             refinement = render_and_compare(
                 similarity,
@@ -403,6 +416,7 @@ class PoseEstimator:
                 part=part,
                 **({"part_lr": PART_STEP[category]} if category in PART_STEP else {}),
                 shape_prior=shape_prior,
+                part_start=part_start,
             )
         refined, frame, moved = refinement.similarity, refinement.similarity, mesh
         if refinement.part is not None:  # the part moved as fitted
@@ -422,7 +436,13 @@ class PoseEstimator:
         seen = self.visible_points(frame, moved, observed.double(), intrinsics)
         polished = consistency(seen, observed.double(), float(refined.scale)).score
         if polished < score:  # keep the more render-consistent of the two
-            return _Polished(similarity, visible, score, mesh, refinement.start_overlap, None)
+            if start_mesh is not mesh:  # the start's moved part, in the normalised frame
+                similarity, start_mesh = stretched_shape(
+                    similarity, start_mesh, torch.ones(3, dtype=torch.float64)
+                )
+            return _Polished(
+                similarity, visible, score, start_mesh, refinement.start_overlap, start_part
+            )
         fitted_part = None
         if refinement.part is not None and part.motion.parameter is not None:
             fitted_part = (
@@ -507,13 +527,16 @@ class PoseEstimator:
         if axis is not None:
             similarity = upright(similarity, axis)
 
-        def icp_from(start: Similarity, scaled: bool = True) -> tuple[Similarity, torch.Tensor]:
-            pose, seen = start, self.visible_points(start, mesh, observed.double(), intrinsics)
+        def icp_from(
+            start: Similarity, scaled: bool = True, shape: TriangleMesh | None = None
+        ) -> tuple[Similarity, torch.Tensor]:
+            shape = mesh if shape is None else shape
+            pose, seen = start, self.visible_points(start, shape, observed.double(), intrinsics)
             for _ in range(ICP_PASSES):  # what the camera sees changes with the pose
                 pose = refine_with_icp(
                     pose, seen, observed.double(), axis=axis, estimate_scale=scaled
                 )
-                seen = self.visible_points(pose, mesh, observed.double(), intrinsics)
+                seen = self.visible_points(pose, shape, observed.double(), intrinsics)
             return pose, seen
 
         overlap, fitted_part = None, None
@@ -528,20 +551,39 @@ class PoseEstimator:
                 return handle.turn, turned(pose, handle.turn, handle.centre)
 
             scaled = info.name not in NETWORK_SCALE
-            chosen = select_hypothesis(
-                similarity,
-                observed.double(),
-                lambda start: icp_from(start, scaled),
-                (TURNS if axis is None else UPRIGHT_TURNS).get(info.name, ()),
-                align=handle_turn if info.name in HANDLE_CATEGORIES else None,
-            )
+            turns = (TURNS if axis is None else UPRIGHT_TURNS).get(info.name, ())
+            align = handle_turn if info.name in HANDLE_CATEGORIES else None
+            part = None  # render-and-compare's movable part
+            if self.refine == "rc" and self.parts and info.name in PARTS:
+                part = template_part(info.name)
+                if not _has_template_topology(tpl, info.name):
+                    part = None  # another mesh (the instance-level protocol's)
+                elif info.name in BOXED_PARTS:
+                    part = replace(part, keep_box=True)
+            part_start = None
+            if part is not None and PART_STARTS.get(info.name):
+                # the part's other motions too: ICP fits another lid angle by the scale
+                picked = select_part_hypothesis(
+                    similarity,
+                    observed.double(),
+                    lambda start, shape: icp_from(start, scaled, shape),
+                    mesh,
+                    part,
+                    PART_STARTS[info.name],
+                    turns,
+                    align,
+                )
+                chosen, part_start = picked.selection, picked.motion
+            else:
+                chosen = select_hypothesis(
+                    similarity,
+                    observed.double(),
+                    lambda start: icp_from(start, scaled),
+                    turns,
+                    align=align,
+                )
             similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
             if self.refine == "rc":  # the kept hypothesis polished by the renderer
-                part = template_part(info.name) if self.parts and info.name in PARTS else None
-                if part is not None and not _has_template_topology(tpl, info.name):
-                    part = None  # another mesh (the instance-level protocol's)
-                if part is not None and info.name in BOXED_PARTS:
-                    part = replace(part, keep_box=True)
                 if pixels is None:
                     pixels = points_observation(observed, intrinsics)
                 # cut by the image's border: what lies beyond keeps the template's shape
@@ -554,7 +596,7 @@ class PoseEstimator:
                 for start in starts:
                     polished = self._polish(
                         start, deformed_mesh, observed, intrinsics, info.name, part, pixels,
-                        axis, seed, shape_prior,
+                        axis, seed, shape_prior, part_start,
                     )  # fmt: skip
                     final = None
                     if len(starts) > 1:  # the instance's score, as computed below

@@ -13,6 +13,7 @@ from catpose.eval.baselines import UPRIGHT
 from catpose.geometry import Similarity, TriangleMesh, geodesic_angle
 from catpose.refine import (
     ICP_PASSES,
+    PART_STARTS,
     RUNNER_UP_DEGREES,
     RUNNER_UP_MARGIN,
     RUNNER_UPS,
@@ -22,6 +23,7 @@ from catpose.refine import (
     refine_with_icp,
     runner_ups,
     select_hypothesis,
+    select_part_hypothesis,
     turned,
     visible_points,
 )
@@ -179,3 +181,59 @@ def test_the_defaults_refine_one_runner_up_within_a_tenth():
     selection = _selection(kept, [_hypothesis(90.0, 0.41, 90.0), _hypothesis(180.0, 0.44, 180.0)])
     assert [h.turn for h in runner_ups(selection)] == [180.0]
     assert runner_ups(_selection(kept, [])) == []
+
+
+def test_part_selection_finds_the_lid_angle_icp_from_the_template_misses(camera):
+    """A laptop of the family's mean with its lid opened to 145 deg (the template's 110),
+    built by the family's construction and observed by trimesh ray casting at a known
+    upright pose. Scaled ICP of the template's visible points from that very pose ends
+    with the scale off by more than 10 % and the rotation by more than 10 deg (here 1.27x,
+    29 deg); selection over the template with its lid at rest and at
+    :data:`PART_STARTS`'s motions keeps the motion nearest the truth (+0.5 rad, 138.6
+    deg), and from it ICP's scale is within 5 %, its rotation within 6 deg and its
+    translation within 5 mm of the truth (the lid still 6 deg off). Motions outside the
+    part's range are refused."""
+    from family_shapes import mean_shape_with
+    from raycast_oracle import ray_cast_scene
+
+    from catpose.errors import InputError
+    from catpose.geometry import Similarity as Sim
+    from catpose.shapes.parts import template_part
+
+    backend.init()
+    laptop, part = template("laptop"), template_part("laptop")
+    mesh = TriangleMesh(laptop.vertices.double(), laptop.faces)
+    truth = Sim(
+        torch.tensor(0.2, dtype=torch.float64),
+        UPRIGHT @ turned(Similarity.identity((), torch.float64), 30.0).rotation,
+        torch.tensor([0.0, 0.02, 0.6], dtype=torch.float64),
+    )
+    instance, in_template_frame = mean_shape_with("laptop", "lid_angle_deg", 145.0)
+    depth, owner = ray_cast_scene([(truth.apply(in_template_frame), instance.faces)], camera)
+    v, u = torch.nonzero(owner == 0, as_tuple=True)
+    z = depth[v, u]
+    observed = torch.stack(
+        ((u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z), -1
+    )
+    crops = crop_renderer_for("mitsuba", camera, spp=1, window=64)
+
+    def icp_from(start, shape):
+        pose, seen = start, visible_points(crops, start, shape, observed)
+        for _ in range(ICP_PASSES):
+            pose = refine_with_icp(pose, seen, observed, estimate_scale=True)
+            seen = visible_points(crops, pose, shape, observed)
+        return pose, seen
+
+    at_rest, _ = icp_from(truth, mesh)
+    assert abs(float(at_rest.scale / truth.scale) - 1) > 0.1 and _degrees(at_rest, truth) > 10.0
+    picked = select_part_hypothesis(truth, observed, icp_from, mesh, part, PART_STARTS["laptop"])
+    assert picked.motion == 0.5
+    assert torch.allclose(picked.mesh.vertices, part.move(mesh.vertices, 0.5))
+    assert abs(float(picked.selection.similarity.scale / truth.scale) - 1) < 0.05
+    assert _degrees(picked.selection.similarity, truth) < 6.0
+    assert float((picked.selection.similarity.translation - truth.translation).norm()) < 0.005
+    unmoved = select_part_hypothesis(truth, observed, icp_from, mesh, part, ())
+    assert unmoved.motion == part.at_rest and unmoved.mesh is mesh
+    assert unmoved.selection.score < picked.selection.score
+    with pytest.raises(InputError, match="laptop part motions must lie in"):
+        select_part_hypothesis(truth, observed, icp_from, mesh, part, (0.5, 1.0))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from family_shapes import mean_shape_with
 from raycast_oracle import ray_cast_scene
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
@@ -335,26 +336,13 @@ def test_refinement_fits_the_templates_movable_part(category, parameter, value, 
     truth, the moved template (renormalised) is far closer to the true shape than the
     template (Chamfer by trimesh sampling and scipy, below 0.2 of the template's), and
     the pose stays within 2 deg / 5 mm (a bottle's: its axis within 2 deg)."""
-    import dataclasses
-
     from catpose.geometry import backproject
     from catpose.refine import pixel_observation
-    from catpose.shapes import _normalised as normalised_instance
-    from catpose.shapes.families import FAMILIES
     from catpose.shapes.parts import template_part
 
     mesh, part = template(category), template_part(category)
     truth, _, _ = _case(mesh)
-    mean = FAMILIES[category].mean()
-    moved_params = dataclasses.replace(mean, **{parameter: value})
-    instance = normalised_instance(moved_params.build())[0]
-    # The true shape placed where the template's pose puts the family's coordinates
-    # (the two bounding boxes, and so the two NOCS frames, may differ).
-    low, high = (torch.tensor(b) for b in mean.parts_bounds())
-    family_low, family_high = (torch.tensor(b) for b in moved_params.parts_bounds())
-    size = (family_high - family_low).norm() / (high - low).norm()
-    shift = ((family_high + family_low) / 2 - (high + low) / 2) / (high - low).norm()
-    in_template_frame = instance.vertices.double() * size + shift
+    instance, in_template_frame = mean_shape_with(category, parameter, value)
     depth, owner = _ray_cast_scene([(truth.apply(in_template_frame), instance.faces)])
     mask = owner == 0
     observed = backproject(depth, INTRINSICS, mask)
@@ -432,6 +420,8 @@ def test_a_boxed_lens_is_fitted_from_the_instances_own_pose(keep_box):
         ({"part": "laptop"}, "laptop part: vertices must be"),
         ({"shape_prior": -1.0}, "shape_prior must be a weight >= 0"),
         ({"shape_prior": float("nan")}, "shape_prior must be a weight >= 0"),
+        ({"part_start": 0.1}, "part_start 0.1 without a part"),
+        ({"part": "laptop", "part_start": 2.0}, r"part_start 2.0 outside \[-0.6981, 0.6981\]"),
     ],  # fmt: skip
 )
 def test_refinement_refuses_an_unknown_stretch_or_a_part_of_another_topology(options, message):
@@ -439,7 +429,7 @@ def test_refinement_refuses_an_unknown_stretch_or_a_part_of_another_topology(opt
     from catpose.shapes.parts import template_part
 
     if "part" in options:
-        options = {"part": template_part(options["part"])}
+        options = {**options, "part": template_part(options["part"])}
     mesh = template("can")
     truth, observed, _ = _case(mesh)
     with pytest.raises(InputError, match=message):
@@ -500,3 +490,37 @@ def test_refinement_refuses_step_counts_below_one(options):
     name = next(iter(options))
     with pytest.raises(InputError, match=f"{name} must be an integer >= 1"):
         render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)
+
+
+def test_refinement_from_a_part_start_fits_a_lid_out_of_reach_from_rest():
+    """A laptop of the family's mean with its lid opened to 146 deg (the template's 110;
+    the family's range 70-150), built by the family's construction and observed by
+    trimesh ray casting at a known upright pose. Render-and-compare from the true pose of
+    the template, in 16 steps of at most ~0.02 rad each: from the lid at rest it ends more
+    than 10 deg short; from ``part_start`` = 0.5 rad (138.6 deg, what selection's lid
+    hypotheses start from) it fits the lid within 3 deg and the moved template
+    (renormalised) is below 0.2 of the template's Chamfer distance to the true shape
+    (trimesh sampling, scipy). One step returns the start's motion itself."""
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+    from catpose.shapes.parts import template_part
+
+    mesh, part = template("laptop"), template_part("laptop")
+    truth, _, _ = _case(mesh)
+    instance, in_template_frame = mean_shape_with("laptop", "lid_angle_deg", 146.0)
+    depth, owner = _ray_cast_scene([(truth.apply(in_template_frame), instance.faces)])
+    mask = owner == 0
+    observed, pixels = backproject(depth, INTRINSICS, mask), pixel_observation(depth, mask)
+
+    def fitted(iterations=16, **options):
+        return render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations,
+                                  patience=16, axis=truth.rotation[:, 1], pixels=pixels,
+                                  part=part, **options)  # fmt: skip
+
+    from_rest, from_start = fitted(), fitted(part_start=0.5)
+    assert part.parameter_value(from_rest.part) < 136.0, part.parameter_value(from_rest.part)
+    assert abs(part.parameter_value(from_start.part) - 146.0) < 3.0
+    moved = _normalised(part.move(mesh.vertices.double(), from_start.part))
+    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), instance)
+    assert _surface_chamfer(TriangleMesh(moved, mesh.faces), instance) < 0.2 * before
+    assert fitted(part_start=0.5, iterations=1).part == 0.5

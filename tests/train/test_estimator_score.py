@@ -187,17 +187,24 @@ def rc_kept(monkeypatch):
     reported. Whether a fit is kept hangs on the untrained network's start (on an AMD
     EPYC, 2026-12-21: with the fixture's seed 1 none of four crops kept a stretch, with
     seed 2 the ray-cast bottle's body height was not kept); that render-and-compare fits
-    them is ``tests/refine/test_render_compare.py``'s. No runner-up is refined besides
+    them is ``tests/refine/test_render_compare.py``'s. A laptop's selection over its lid
+    angles (:func:`catpose.refine.select_part_hypothesis`) is scored -1 alike. No runner-up is refined besides
     the kept hypothesis (with its score at -1 every other would be): one fit is reported,
     from the kept start."""
     import catpose.pipeline as pipeline
 
-    select = pipeline.select_hypothesis
+    select, select_part = pipeline.select_hypothesis, pipeline.select_part_hypothesis
     monkeypatch.setattr(
         pipeline,
         "select_hypothesis",
         lambda *args, **options: select(*args, **options)._replace(score=-1.0),
     )
+
+    def part_selection(*args, **options):  # the laptop's: its lid hypotheses as well
+        picked = select_part(*args, **options)
+        return picked._replace(selection=picked.selection._replace(score=-1.0))
+
+    monkeypatch.setattr(pipeline, "select_part_hypothesis", part_selection)
     monkeypatch.setattr(pipeline, "runner_ups", lambda selection: [])
 
 

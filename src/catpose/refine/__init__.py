@@ -27,15 +27,18 @@ from catpose.refine.consistency import (
 )
 from catpose.refine.handle import HANDLE_CATEGORIES, Handle, find_handle
 from catpose.refine.hypotheses import (
+    PART_STARTS,
     RUNNER_UP_DEGREES,
     RUNNER_UP_MARGIN,
     RUNNER_UPS,
     TURNS,
     UPRIGHT_TURNS,
     Hypothesis,
+    PartSelection,
     Selection,
     runner_ups,
     select_hypothesis,
+    select_part_hypothesis,
     turned,
 )
 from catpose.refine.icp import ICP_PASSES, NETWORK_SCALE, refine_with_icp
@@ -76,7 +79,9 @@ __all__ = [
     "MIN_ITERATIONS",
     "NETWORK_SCALE",
     "PARTS",
+    "PART_STARTS",
     "PART_STEP",
+    "PartSelection",
     "PixelLoss",
     "PixelObservation",
     "RUNNER_UPS",
@@ -102,6 +107,7 @@ __all__ = [
     "render_and_compare",
     "runner_ups",
     "select_hypothesis",
+    "select_part_hypothesis",
     "silhouette_overlap",
     "stretched_shape",
     "support_plane",

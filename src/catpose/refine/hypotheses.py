@@ -6,6 +6,11 @@ the object's up axis, and ICP keeps whichever side it starts on. Selection start
 the network's pose and from its turns by :data:`TURNS` about the object's +y axis, renders
 each refined pose, and keeps the one whose visible points are most consistent with the
 observation (:func:`catpose.refine.consistency`, also the instance's score).
+
+A laptop's lid can stand anywhere from nearly closed to nearly flat, and ICP of the
+template's lid to another angle inflates the pose's scale to cover the difference:
+:func:`select_part_hypothesis` runs the selection once per motion of the template's
+movable part in :data:`PART_STARTS` as well, and keeps the most consistent.
 """
 
 from __future__ import annotations
@@ -16,19 +21,24 @@ from typing import NamedTuple
 
 import torch
 
-from catpose.geometry import Similarity, axis_angle_to_matrix, geodesic_angle
+from catpose.errors import InputError
+from catpose.geometry import Similarity, TriangleMesh, axis_angle_to_matrix, geodesic_angle
 from catpose.refine.consistency import consistency
+from catpose.shapes.parts import TemplatePart
 
 __all__ = [
+    "PART_STARTS",
     "RUNNER_UP_DEGREES",
     "RUNNER_UP_MARGIN",
     "RUNNER_UPS",
     "TURNS",
     "UPRIGHT_TURNS",
     "Hypothesis",
+    "PartSelection",
     "Selection",
     "runner_ups",
     "select_hypothesis",
+    "select_part_hypothesis",
     "turned",
 ]
 
@@ -48,6 +58,27 @@ other side of the base, and the score tells the two apart: on 30 demo-spec devel
 scenes (48 laptops) laptops at 10 deg / 5 cm went 35.7 -> 52.4 % (mAP) with the half turn
 and 45.8 % with all three turns, the other categories unchanged."""
 
+
+PART_STARTS: dict[str, tuple[float, ...]] = {"laptop": (-0.5, 0.5)}
+"""Motions of the template's movable part (:func:`catpose.shapes.parts.template_part`;
+radians for the laptop's lid) that :class:`catpose.pipeline.PoseEstimator` starts
+selection from besides the unmoved mesh (``refine="rc"`` with its parts), per category;
+render-and-compare then fits the motion from the kept one. The lid's range is 70-150 deg
+about the template's 110 (+-0.70 rad), and render-and-compare's lid step of 0.02 rad
+covers 0.5 rad in no fewer than 25 Adam steps; from the unmoved template ICP fitted a
+lid at another angle with a scale up to 1.7-2.2 times the truth (the box too big and
+6-9 cm off), which render-and-compare's scale step cannot undo. Measured with the demo
+model on the three development sets of :data:`catpose.refine.NETWORK_SCALE`'s
+measurements (demo-spec 139 and 414 instances, tabletop-spec 93; their 110 laptops),
+Ours+rc's laptops within 10 deg / 5 cm without -> with (-0.5, 0.5): 76 -> 93 of 110, their
+shape Chamfer distance (x1e-3) 2.36 -> 1.77; (-0.35, 0.35): 91, 1.70; (-0.6, -0.3, 0.3,
+0.6): 93, 1.94; the moved lids tried from the unmoved mesh's kept turn only (half the ICP
+runs): 88, 2.15. All categories (mAP %), 139 / 93 / 414 sets, without -> with: 10 deg /
+5 cm 93.2 -> 94.1, 77.2 -> 80.6, 83.6 -> 86.0 (laptops 90.0 -> 95.2, 41.8 -> 62.2,
+69.1 -> 83.8), 5 deg / 2 cm 79.7 -> 81.1, 65.6 -> 67.9, 64.5 -> 66.6, IoU75 75.1 -> 76.0,
+61.8 -> 65.0, 60.6 -> 63.0, shape CD 1.679 -> 1.680, 2.505 -> 2.382, 2.234 -> 2.215, the
+score's AUC 0.86 -> 0.84, 0.84 -> 0.81, 0.89 -> 0.88. A laptop takes 1.48x the time (two
+more selections: 0.44 -> 0.64 s), all categories 1.06x (timed in pairs on the 139 set)."""
 
 RUNNER_UP_MARGIN = 0.1
 """How far below the kept hypothesis's score another may score and still be refined by
@@ -157,6 +188,68 @@ def select_hypothesis(
         tried.append(Hypothesis(refined, visible, score, turn))
         best = Selection(refined, visible, score, turn, {})
     return best._replace(scores=scores, hypotheses=tuple(tried))
+
+
+class PartSelection(NamedTuple):
+    """Outcome of :func:`select_part_hypothesis`.
+
+    Attributes:
+        selection: The kept :class:`Selection` (of the kept mesh).
+        motion: The part's motion of the kept mesh (the part's ``at_rest``: unmoved).
+        mesh: The kept mesh (the given one with its part moved by ``motion``).
+    """
+
+    selection: Selection
+    motion: float
+    mesh: TriangleMesh
+
+
+def select_part_hypothesis(
+    pose: Similarity,
+    observed: torch.Tensor,
+    refine: Callable[[Similarity, TriangleMesh], tuple[Similarity, torch.Tensor]],
+    mesh: TriangleMesh,
+    part: TemplatePart,
+    motions: tuple[float, ...],
+    turns: tuple[float, ...] = (),
+    align: Callable[[Similarity], tuple[float, Similarity] | None] | None = None,
+) -> PartSelection:
+    """:func:`select_hypothesis` of ``mesh`` as it is and with its part moved by each of
+    ``motions``; the most render-consistent is kept.
+
+    Args:
+        pose: The network's object-to-camera pose (the start of every mesh's selection).
+        observed: ``(N, 3)`` camera-frame observed points.
+        refine: Maps a starting pose and a mesh to ``(refined pose, its rendered visible
+            points)`` (e.g. ICP of that mesh's visible points).
+        mesh: The mesh with the template's vertices (DeformNet's deformation of it).
+        part: The template's movable part (:func:`catpose.shapes.parts.template_part`).
+        motions: Part motions tried besides ``part.at_rest`` (:data:`PART_STARTS`).
+        turns, align: As :func:`select_hypothesis`, for every mesh.
+
+    Returns:
+        The :class:`PartSelection`; ties keep the earlier (the unmoved mesh first).
+
+    Raises:
+        InputError: A motion outside the part's range ``[part.low, part.high]``.
+    """
+    outside = [m for m in motions if not part.low <= m <= part.high]
+    if outside:
+        raise InputError(
+            f"{part.category} part motions must lie in [{part.low:.4g}, {part.high:.4g}], "
+            f"got {outside}"
+        )
+    best = None
+    for motion in (part.at_rest, *motions):
+        shape = mesh
+        if motion != part.at_rest:
+            shape = TriangleMesh(part.move(mesh.vertices, motion), mesh.faces)
+        selection = select_hypothesis(
+            pose, observed, lambda start, shape=shape: refine(start, shape), turns, align
+        )
+        if best is None or selection.score > best.selection.score:
+            best = PartSelection(selection, float(motion), shape)
+    return best
 
 
 def runner_ups(

@@ -361,6 +361,7 @@ def render_and_compare(
     part_lr: float = 0.02,
     shape_prior: float = 0.0,
     min_iterations: int = MIN_ITERATIONS,
+    part_start: float | None = None,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -397,12 +398,16 @@ def render_and_compare(
             0: none).
         min_iterations: Steps always taken (unless ``iterations`` is smaller) before the
             patience may stop the refinement (:data:`MIN_ITERATIONS`).
+        part_start: The part's motion to start from (None: ``part.at_rest``, the mesh as
+            it is), e.g. the motion :func:`catpose.refine.select_part_hypothesis` kept;
+            ``mesh`` stays the unmoved one and the fit stays within the part's range.
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
             ``iterations``, ``patience`` or ``min_iterations`` is below 1;
             ``shape_prior`` is negative or NaN;
-            ``mesh`` does not have ``part``'s template's vertex count.
+            ``mesh`` does not have ``part``'s template's vertex count; ``part_start``
+            without ``part`` or outside its range.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
@@ -414,6 +419,10 @@ def render_and_compare(
         raise InputError(f"stretch must be one of {STRETCH_MODES}, got {stretch!r}")
     if not shape_prior >= 0:
         raise InputError(f"shape_prior must be a weight >= 0, got {shape_prior}")
+    if part_start is not None and (part is None or not part.low <= part_start <= part.high):
+        where = "without a part" if part is None else f"outside [{part.low:.4g}, {part.high:.4g}]"
+        raise InputError(f"part_start {part_start} {where}")
+    start_motion = None if part is None else (part.at_rest if part_start is None else part_start)
     pose = pose.to(torch.float64)
     observed = observed.double()
     renderer, camera, window = crop_renderer.prepare(observed)
@@ -450,7 +459,7 @@ def render_and_compare(
         correction = unit * step_sizes
         motion = None
         if moves:
-            motion = (part.at_rest + correction[-1]).clamp(part.low, part.high)
+            motion = (start_motion + correction[-1]).clamp(part.low, part.high)
             correction = correction[:-1]
         if axis is not None:  # Rodrigues' formula for the turn about local_axis
             angle = correction[0]
@@ -482,7 +491,7 @@ def render_and_compare(
         return loss, None
 
     best_loss, best_pose, best_stretch, losses, stall = float("inf"), pose, None, [], 0
-    best_motion = None if part is None else part.at_rest
+    best_motion = start_motion
     if stretches:
         best_stretch = torch.ones(3, dtype=torch.float64)
     step, overlap, start_overlap, best_render = 0, None, None, None
