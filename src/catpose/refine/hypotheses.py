@@ -70,15 +70,17 @@ lid at another angle with a scale up to 1.7-2.2 times the truth (the box too big
 6-9 cm off), which render-and-compare's scale step cannot undo. Measured with the demo
 model on the three development sets of :data:`catpose.refine.NETWORK_SCALE`'s
 measurements (demo-spec 139 and 414 instances, tabletop-spec 93; their 110 laptops),
-Ours+rc's laptops within 10 deg / 5 cm without -> with (-0.5, 0.5): 76 -> 93 of 110, their
-shape Chamfer distance (x1e-3) 2.36 -> 1.77; (-0.35, 0.35): 91, 1.70; (-0.6, -0.3, 0.3,
-0.6): 93, 1.94; the moved lids tried from the unmoved mesh's kept turn only (half the ICP
-runs): 88, 2.15. All categories (mAP %), 139 / 93 / 414 sets, without -> with: 10 deg /
-5 cm 93.2 -> 94.1, 77.2 -> 80.6, 83.6 -> 86.0 (laptops 90.0 -> 95.2, 41.8 -> 62.2,
-69.1 -> 83.8), 5 deg / 2 cm 79.7 -> 81.1, 65.6 -> 67.9, 64.5 -> 66.6, IoU75 75.1 -> 76.0,
-61.8 -> 65.0, 60.6 -> 63.0, shape CD 1.679 -> 1.680, 2.505 -> 2.382, 2.234 -> 2.215, the
-score's AUC 0.86 -> 0.84, 0.84 -> 0.81, 0.89 -> 0.88. A laptop takes 1.48x the time (two
-more selections: 0.44 -> 0.64 s), all categories 1.06x (timed in pairs on the 139 set)."""
+Ours+rc's laptops within 10 deg / 5 cm without -> with (-0.5, 0.5): 76 -> 92 of 110, their
+shape Chamfer distance (x1e-3) 2.36 -> 1.58. Tried with a draft that left a kept start's
+moved mesh unnormalised (which raised its CD): (-0.35, 0.35) 91 within, (-0.6, -0.3, 0.3,
+0.6) 93, the moved lids from the unmoved mesh's kept turn only (half the ICP runs) 88,
+against 93 for (-0.5, 0.5) in that draft. All categories (mAP %), 139 / 93 / 414 sets,
+without -> with: 10 deg / 5 cm 93.2 -> 94.1, 77.2 -> 80.6, 83.6 -> 86.0 (laptops
+90.0 -> 95.2, 41.8 -> 62.2, 69.1 -> 83.8), 5 deg / 2 cm 79.7 -> 81.1, 65.6 -> 67.9,
+64.5 -> 66.5, IoU75 75.1 -> 76.0, 61.8 -> 65.0, 60.6 -> 63.0, shape CD 1.679 -> 1.621,
+2.505 -> 2.285, 2.234 -> 2.110, the score's AUC 0.86 -> 0.84, 0.84 -> 0.81, 0.89 -> 0.88.
+A laptop takes 1.48x the time (two more selections: 0.44 -> 0.64 s), all categories 1.06x
+(timed in pairs on the 139 set)."""
 
 RUNNER_UP_MARGIN = 0.1
 """How far below the kept hypothesis's score another may score and still be refined by
