@@ -555,3 +555,61 @@ def test_rc_polishes_a_close_runner_up_and_keeps_it_when_it_explains_the_view_be
     monkeypatch.setattr(pipeline, "runner_ups", lambda selection: [])
     degrees, _ = off(estimate())
     assert degrees > 45.0, degrees
+
+
+def test_rc_reports_a_lid_starts_moved_mesh_when_its_fit_is_not_kept(stage_and_crops, monkeypatch):
+    """A laptop's selection kept its lid turned by +0.5 rad (forced here) and
+    render-and-compare's fit is worse than that start (replaced by the start moved 5 cm
+    away): ``rc`` reports the start, its mesh the selection's moved mesh renormalised
+    (bounding box centred and unit diagonal, by hand) placed on the same surface
+    (the start pose applied to the unnormalised moved mesh), and the lid angle of the
+    start (110 deg + 0.5 rad)."""
+    import math
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    import catpose.pipeline as pipeline
+    from catpose.eval.baselines import UPRIGHT
+    from catpose.geometry import Similarity, TriangleMesh
+    from catpose.refine import PartSelection, RefineResult
+    from catpose.shapes import template
+    from catpose.shapes.parts import template_part
+
+    stage, _ = stage_and_crops
+    rotation = UPRIGHT @ torch.tensor(Rotation.from_euler("y", 150, degrees=True).as_matrix())
+    truth = Similarity(torch.tensor(0.3, dtype=torch.float64), rotation,
+                       torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64))  # fmt: skip
+    laptop = template("laptop")  # its lid turned by 0.5 rad: the start's shape, observed
+    shape = TriangleMesh(template_part("laptop").move(laptop.vertices.double(), 0.5), laptop.faces)
+    camera, observed, pixels = _ray_cast_observation(shape, truth)
+    kept = {}
+
+    def lid_selection(pose, points, refine, mesh, part_, motions, turns=(), align=None):
+        moved = TriangleMesh(part_.move(mesh.vertices, 0.5), mesh.faces)
+        selection = pipeline.select_hypothesis(pose, points, lambda s: refine(s, moved), turns)
+        kept.update(selection=selection, moved=moved)
+        return PartSelection(selection, 0.5, moved)
+
+    def worse_fit(pose, mesh, *args, **options):
+        away = torch.tensor([0.05, 0.0, 0.0], dtype=torch.float64)
+        start = pose.to(torch.float64)
+        moved = Similarity(start.scale, start.rotation, start.translation + away)
+        return RefineResult(moved, [1.0], 1, 0.5, 0.5, None, options["part_start"])
+
+    monkeypatch.setattr(pipeline, "select_part_hypothesis", lid_selection)
+    monkeypatch.setattr(pipeline, "render_and_compare", worse_fit)
+    monkeypatch.setattr(pipeline, "runner_ups", lambda selection: [])
+    estimator = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "rc")
+    result = estimator.estimate_points(observed, camera, "laptop", seed=0, pixels=pixels)
+    assert result.part == ("lid_angle_deg", pytest.approx(110.0 + math.degrees(0.5)))
+    vertices = result.mesh.vertices.double().numpy()
+    low, high = vertices.min(0), vertices.max(0)
+    np.testing.assert_allclose((low + high) / 2, 0.0, atol=1e-9)
+    assert np.linalg.norm(high - low) == pytest.approx(1.0, abs=1e-9)
+    start, moved = kept["selection"].similarity, kept["moved"]
+    np.testing.assert_allclose(
+        result.similarity.apply(result.mesh.vertices.double()).numpy(),
+        start.apply(moved.vertices.double()).numpy(),
+        atol=1e-9,
+    )
