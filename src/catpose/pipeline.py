@@ -398,11 +398,6 @@ class PoseEstimator:
         ``mesh`` is the unmoved mesh; ``part_start`` the part's motion of the
         hypothesis's mesh (None: unmoved)."""
         similarity, visible, score = start.similarity, start.visible, start.score
-        start_mesh, start_part = mesh, None
-        if part is not None and part_start is not None and part_start != part.at_rest:
-            start_mesh = TriangleMesh(part.move(mesh.vertices, part_start), mesh.faces)
-            if part.motion.parameter is not None:
-                start_part = (part.motion.parameter, part.parameter_value(part_start))
         with torch.enable_grad():
             refinement = render_and_compare(
                 similarity,
@@ -436,10 +431,16 @@ class PoseEstimator:
         seen = self.visible_points(frame, moved, observed.double(), intrinsics)
         polished = consistency(seen, observed.double(), float(refined.scale)).score
         if polished < score:  # keep the more render-consistent of the two
-            if start_mesh is not mesh:  # the start's moved part, in the normalised frame
+            start_mesh, start_part = mesh, None
+            if part is not None and part_start is not None and part_start != part.at_rest:
+                # the start's moved part, in the normalised frame
                 similarity, start_mesh = stretched_shape(
-                    similarity, start_mesh, torch.ones(3, dtype=torch.float64)
+                    similarity,
+                    TriangleMesh(part.move(mesh.vertices, part_start), mesh.faces),
+                    torch.ones(3, dtype=torch.float64),
                 )
+                if part.motion.parameter is not None:
+                    start_part = (part.motion.parameter, part.parameter_value(part_start))
             return _Polished(
                 similarity, visible, score, start_mesh, refinement.start_overlap, start_part
             )

@@ -198,6 +198,7 @@ def test_part_selection_finds_the_lid_angle_icp_from_the_template_misses(camera)
 
     from catpose.errors import InputError
     from catpose.geometry import Similarity as Sim
+    from catpose.geometry import backproject
     from catpose.shapes.parts import template_part
 
     backend.init()
@@ -210,11 +211,7 @@ def test_part_selection_finds_the_lid_angle_icp_from_the_template_misses(camera)
     )
     instance, in_template_frame = mean_shape_with("laptop", "lid_angle_deg", 145.0)
     depth, owner = ray_cast_scene([(truth.apply(in_template_frame), instance.faces)], camera)
-    v, u = torch.nonzero(owner == 0, as_tuple=True)
-    z = depth[v, u]
-    observed = torch.stack(
-        ((u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z), -1
-    )
+    observed = backproject(depth, camera, owner == 0).double()
     crops = crop_renderer_for("mitsuba", camera, spp=1, window=64)
 
     def icp_from(start, shape):

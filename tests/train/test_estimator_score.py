@@ -188,9 +188,9 @@ def rc_kept(monkeypatch):
     EPYC, 2026-12-21: with the fixture's seed 1 none of four crops kept a stretch, with
     seed 2 the ray-cast bottle's body height was not kept); that render-and-compare fits
     them is ``tests/refine/test_render_compare.py``'s. A laptop's selection over its lid
-    angles (:func:`catpose.refine.select_part_hypothesis`) is scored -1 alike. No runner-up is refined besides
-    the kept hypothesis (with its score at -1 every other would be): one fit is reported,
-    from the kept start."""
+    angles (:func:`catpose.refine.select_part_hypothesis`) is scored -1 alike. No
+    runner-up is refined besides the kept hypothesis (with its score at -1 every other
+    would be): one fit is reported, from the kept start."""
     import catpose.pipeline as pipeline
 
     select, select_part = pipeline.select_hypothesis, pipeline.select_part_hypothesis
