@@ -540,7 +540,7 @@ class PoseEstimator:
                 seen = self.visible_points(pose, shape, observed.double(), intrinsics)
             return pose, seen
 
-        overlap, fitted_part = None, None
+        overlap, fitted_part, final_score = None, None, None
         if self.refine == "icp":
             similarity, visible = icp_from(similarity)
         elif self.refine in ("select", "rc"):
@@ -610,13 +610,17 @@ class PoseEstimator:
                         similarity, visible = polished.similarity, polished.visible
                         mesh = polished.mesh
                         overlap, fitted_part = polished.overlap, polished.fitted_part
+                final_score = best_final  # None with one start: computed below
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
-        score = consistency(
-            visible, observed.double(), float(similarity.scale), self.score_tolerance
-        ).score
-        if overlap is not None:  # rc compared images: their silhouettes' agreement too
-            score *= overlap
+        if final_score is not None:  # the kept start's, computed as below
+            score = final_score
+        else:
+            score = consistency(
+                visible, observed.double(), float(similarity.scale), self.score_tolerance
+            ).score
+            if overlap is not None:  # rc compared images: their silhouettes' agreement too
+                score *= overlap
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
             similarity,
