@@ -91,11 +91,11 @@ cameras 4.57 -> 4.54, 3.98 -> 3.95, 5.65 -> 5.89), IoU75 60.1 -> 60.6, 75.0 -> 7
 both ways, alternately first) the refinement took 1.005x the time. 8 gave CD 1.702 /
 2.509 on the 139 / 93 sets; 16 gave 2.186 / 1.649 / 2.445 on the three (IoU75 62.3 on the
 414 set) at 1.064x the time of 12 (in pairs): more steps, better shapes, at a cost.
-Adopted (2026-12-22, session 30) after two more development sets, drawn anew with the
-same commands (demo-spec 139, tabletop-spec 93 instances), 12 -> 16: shape CD 1.62 ->
-1.59 and 1.97 -> 1.93 (bottles, bowls and cans gain; cameras, laptops and mugs the
-same), IoU75 76.0 -> 76.1 and 58.5 -> 59.8, 10 deg / 5 cm 94.1 and 82.2 either way,
-at 7.8 and 7.6 % more Adam steps (3438 -> 3706, 2233 -> 2403). 16 with a patience of 4
+Adopted (2026-12-22, session 30) after the three sets drawn anew with the same commands
+(demo-spec 139 / 414, tabletop-spec 93 instances), 12 -> 16: shape CD 1.62 -> 1.59,
+2.110 -> 2.085 and 1.97 -> 1.93 (bottles, bowls, cans and the 414 set's mugs gain;
+cameras and laptops the same), IoU75 76.0 -> 76.1, 63.0 -> 65.0 and 58.5 -> 59.8,
+10 deg / 5 cm 94.1, 86.0 and 82.2 either way, at 7.8, 8.6 and 7.6 % more Adam steps. 16 with a patience of 4
 took as many steps as 12 with 5 but lost 5 deg / 5 cm (93.1 -> 92.4, 80.2 -> 78.8) and
 bowls' shapes."""
 
