@@ -95,9 +95,9 @@ Adopted (2026-12-22, session 30) after the three sets drawn anew with the same c
 (demo-spec 139 / 414, tabletop-spec 93 instances), 12 -> 16: shape CD 1.62 -> 1.59,
 2.110 -> 2.085 and 1.97 -> 1.93 (bottles, bowls, cans and the 414 set's mugs gain;
 cameras and laptops the same), IoU75 76.0 -> 76.1, 63.0 -> 65.0 and 58.5 -> 59.8,
-10 deg / 5 cm 94.1, 86.0 and 82.2 either way, at 7.8, 8.6 and 7.6 % more Adam steps. 16 with a patience of 4
-took as many steps as 12 with 5 but lost 5 deg / 5 cm (93.1 -> 92.4, 80.2 -> 78.8) and
-bowls' shapes."""
+10 deg / 5 cm 94.1, 86.0 and 82.2 either way, at 7.8, 8.6 and 7.6 % more Adam steps.
+16 with a patience of 4 took as many steps as 12 with 5 but lost 5 deg / 5 cm (93.1 ->
+92.4, 80.2 -> 78.8) and bowls' shapes."""
 
 OCCLUSION_MARGIN = 0.02
 """A pixel outside the instance mask whose observed depth is nearer than the render's by
