@@ -123,6 +123,37 @@ def test_estimate_writes_every_instance_and_rejects_a_wrong_camera(trained, tmp_
     )
 
 
+def test_estimate_takes_the_camera_from_a_json_file(trained, tmp_path, capsys):
+    data, run = trained
+    common = ["estimate", "--depth", str(data / "0000_depth.png"), "--mask", str(data / "0000_mask.png"),
+              "--category", "mug", "--model", str(run), "--refine", "icp"]  # fmt: skip
+    camera = json.loads((data / "0000_gt.json").read_text())["intrinsics"]
+    typed = ",".join(str(camera[k]) for k in ("fx", "fy", "cx", "cy", "width", "height"))
+    runs = {
+        "typed": typed,  # the oracle: the frame's numbers, typed in
+        "gt": str(data / "0000_gt.json"),  # the synthetic frame's own ground truth file
+        "result": str(tmp_path / "typed.json"),  # catpose estimate's result of the first run
+    }
+    results = {}
+    for name, intrinsics in runs.items():
+        out = tmp_path / f"{name}.json"
+        code = main([*common, "--intrinsics", intrinsics, "--out", str(out)])
+        assert code == 0, capsys.readouterr().err
+        results[name] = json.loads(out.read_text())
+    assert results["typed"]["intrinsics"] == camera
+    for name in ("gt", "result"):
+        assert results[name]["intrinsics"] == camera
+        for got, want in zip(
+            results[name]["instances"], results["typed"]["instances"], strict=True
+        ):
+            np.testing.assert_allclose(got["sRT"], want["sRT"], atol=1e-9)
+    code = main(
+        [*common, "--intrinsics", str(tmp_path / "none.json"), "--out", str(tmp_path / "x.json")]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "none.json: no such file" in err and len(err.strip().splitlines()) == 1
+
+
 def test_instance_protocol_uses_the_instances_own_mesh(trained, tmp_path):
     data, _ = trained
     exact, perturbed = tmp_path / "exact", tmp_path / "perturbed"

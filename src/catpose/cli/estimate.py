@@ -34,7 +34,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--intrinsics",
         default="nocs-real",
-        help="nocs-real, nocs-camera or fx,fy,cx,cy[,width,height]",
+        help="nocs-real (the default), nocs-camera, fx,fy,cx,cy[,width,height] (the size "
+        "defaults to the depth image's) or a JSON file with fx, fy, cx, cy, width, height "
+        "at its top level or under 'intrinsics' (a catpose synth FRAME_gt.json, or a "
+        "result JSON of catpose estimate)",
     )
     which = parser.add_argument_group(
         "categories (exactly one)",
@@ -133,9 +136,9 @@ def run(args: argparse.Namespace) -> int:
 
     from catpose import backend
     from catpose.errors import DegenerateInputError, InputError
-    from catpose.geometry import Intrinsics
     from catpose.io.atomic import atomic_write_text, ensure_directory
     from catpose.io.depth import read_depth_image
+    from catpose.io.intrinsics import intrinsics_argument
     from catpose.io.nocs import read_nocs_mask
     from catpose.pipeline import MIN_OBSERVED_POINTS, PoseEstimator
 
@@ -143,10 +146,16 @@ def run(args: argparse.Namespace) -> int:
     depth = read_depth_image(args.depth)
     mask = read_nocs_mask(args.mask)
     text = args.intrinsics.strip()
-    if len(text.split(",")) == 4:  # the image gives the size
+    if not text.lower().endswith(".json") and len(text.split(",")) == 4:  # size: the image's
         text = f"{text},{depth.shape[1]},{depth.shape[0]}"
-    intrinsics = Intrinsics.parse(text)
-    intrinsics.check_image(torch.from_numpy(depth), f"depth {args.depth}")
+    intrinsics = intrinsics_argument(text)
+    try:
+        intrinsics.check_image(torch.from_numpy(depth), f"depth {args.depth}")
+    except InputError as exc:  # the default nocs-real is the usual cause
+        raise InputError(
+            f"{exc} (--intrinsics {args.intrinsics}); give this camera's fx,fy,cx,cy or a "
+            "JSON file of its intrinsics"
+        ) from None
     if mask.shape != depth.shape:
         raise InputError(
             f"mask {args.mask} is {mask.shape[1]}x{mask.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}"

@@ -53,7 +53,11 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--models", type=Path, help="NOCS data: the instance meshes (obj_models/real_test)"
     )
-    parser.add_argument("--intrinsics", help="NOCS data: nocs-real, nocs-camera or fx,fy,cx,cy,w,h")
+    parser.add_argument(
+        "--intrinsics",
+        help="NOCS data: nocs-real, nocs-camera, fx,fy,cx,cy,w,h or a JSON file with fx, fy, "
+        "cx, cy, width, height (at its top level or under 'intrinsics')",
+    )
     parser.add_argument(
         "--bop-categories",
         help="BOP data: object id -> category, e.g. 1=can,14=mug (others skipped)",
@@ -111,9 +115,9 @@ def run(args: argparse.Namespace) -> int:
     if args.models is not None:
         options["models_root"] = args.models
     if args.intrinsics:
-        from catpose.geometry import Intrinsics
+        from catpose.io.intrinsics import intrinsics_argument
 
-        options["intrinsics"] = Intrinsics.parse(args.intrinsics)
+        options["intrinsics"] = intrinsics_argument(args.intrinsics)
     if args.bop_categories:
         pairs = {}
         for entry in args.bop_categories.split(","):
