@@ -5,7 +5,8 @@ window), one object at a time. This script times one differentiable crop render 
 posed template (``render(..., frame=pose)``: no BVH rebuild, the pose's gradient through
 the renderer's silhouette-aware estimator) plus the backward pass of a weighted depth sum,
 at windows of 64, 128 and 192 pixels a side, and prints each as a ratio to the 64x64 call
-measured in the same run (each window timed alternately with it, best of ``--repeats``).
+measured in the same run (each window timed alternately with it, best of ``--repeats``;
+the 64x64 row, the window against itself, shows the run's noise).
 
 A ratio near 1 at 4x or 9x the pixels says the step is bound by per-call overhead (Python,
 torch and Dr.Jit operations and kernel launches), not by the pixels: several objects (or
@@ -28,7 +29,7 @@ from catpose import backend
 from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix
 from catpose.render import MitsubaDepthRenderer
 from catpose.render.base import Window
-from catpose.shapes import template
+from catpose.shapes import CATEGORIES, template
 
 CAMERA = Intrinsics.nocs_real()
 DISTANCE = 0.6
@@ -69,7 +70,9 @@ def _alternate(first, second, repeats: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=20, help="timed calls of each window")
-    parser.add_argument("--category", default="mug", help="template to render (default: mug)")
+    parser.add_argument(
+        "--category", default="mug", choices=CATEGORIES, help="template to render (default: mug)"
+    )
     args = parser.parse_args()
     info = backend.init()
     mesh = template(args.category)
