@@ -378,6 +378,21 @@ class PoseEstimator:
                 return similarity.apply(mesh.vertices.to(similarity.dtype))
         return visible_points(self._crop_renderer(intrinsics), similarity, mesh, observed)
 
+    def _instance_score(
+        self,
+        visible: torch.Tensor,
+        observed: torch.Tensor,
+        similarity: Similarity | Affine,
+        overlap: float | None,
+    ) -> float:
+        """The score an estimate reports: the visible points' consistency with the
+        ``(N, 3)`` observation at ``score_tolerance``, times the silhouettes' agreement
+        ``overlap`` where render-and-compare compared images (None: it did not)."""
+        score = consistency(
+            visible, observed.double(), float(similarity.scale), self.score_tolerance
+        ).score
+        return score if overlap is None else score * overlap
+
     def _polish(
         self,
         start: Hypothesis,
@@ -600,11 +615,10 @@ class PoseEstimator:
                         axis, seed, shape_prior, part_start,
                     )  # fmt: skip
                     final = None
-                    if len(starts) > 1:  # the instance's score, as computed below
-                        final = consistency(
-                            polished.visible, observed.double(),
-                            float(polished.similarity.scale), self.score_tolerance,
-                        ).score * (1.0 if polished.overlap is None else polished.overlap)  # fmt: skip
+                    if len(starts) > 1:  # the starts compete by the instance's score
+                        final = self._instance_score(
+                            polished.visible, observed, polished.similarity, polished.overlap
+                        )
                     if best_final is None or final > best_final:
                         best_final = final
                         similarity, visible = polished.similarity, polished.visible
@@ -613,14 +627,10 @@ class PoseEstimator:
                 final_score = best_final  # None with one start: computed below
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
-        if final_score is not None:  # the kept start's, computed as below
+        if final_score is not None:  # the kept start's, computed in the competition
             score = final_score
         else:
-            score = consistency(
-                visible, observed.double(), float(similarity.scale), self.score_tolerance
-            ).score
-            if overlap is not None:  # rc compared images: their silhouettes' agreement too
-                score *= overlap
+            score = self._instance_score(visible, observed, similarity, overlap)
         extents = mesh.vertices.amax(0) - mesh.vertices.amin(0)
         return PoseResult(
             similarity,

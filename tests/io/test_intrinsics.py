@@ -70,3 +70,17 @@ def test_the_argument_takes_presets_numbers_and_files(tmp_path):
     assert intrinsics_argument(str(extensionless)) == EXPECTED
     with pytest.raises(InputError, match="expected nocs-real"):
         intrinsics_argument("295.5,295.1")
+
+
+def test_an_image_size_completes_four_numbers_only(tmp_path):
+    # fx,fy,cx,cy take the image's size; a preset, six numbers and a file keep their own
+    size = (320, 240)
+    assert intrinsics_argument("295.5,295.1,160.3,121.1", image_size=size) == EXPECTED
+    assert intrinsics_argument("295.5,295.1,160.3,121.1").width == 640  # parse's default
+    assert intrinsics_argument("nocs-real", image_size=size) == Intrinsics.nocs_real()
+    six = "295.5,295.1,160.3,121.1,640,480"
+    assert intrinsics_argument(six, image_size=size) == Intrinsics(
+        295.5, 295.1, 160.3, 121.1, 640, 480
+    )
+    wide = dict(NUMBERS, width=640, height=480)
+    assert intrinsics_argument(_write(tmp_path / "k.json", wide), image_size=size).width == 640

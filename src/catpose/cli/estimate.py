@@ -145,10 +145,7 @@ def run(args: argparse.Namespace) -> int:
     # Every input is checked before the model is loaded: a bad file fails in a second.
     depth = read_depth_image(args.depth)
     mask = read_nocs_mask(args.mask)
-    text = args.intrinsics.strip()
-    if not text.lower().endswith(".json") and len(text.split(",")) == 4:  # size: the image's
-        text = f"{text},{depth.shape[1]},{depth.shape[0]}"
-    intrinsics = intrinsics_argument(text)
+    intrinsics = intrinsics_argument(args.intrinsics, image_size=(depth.shape[1], depth.shape[0]))
     try:
         intrinsics.check_image(torch.from_numpy(depth), f"depth {args.depth}")
     except InputError as exc:  # the default nocs-real is the usual cause

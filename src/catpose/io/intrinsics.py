@@ -61,13 +61,16 @@ def read_intrinsics(path: str | os.PathLike) -> Intrinsics:
         raise CorruptFileError(path, str(exc)) from None
 
 
-def intrinsics_argument(text: str) -> Intrinsics:
+def intrinsics_argument(text: str, image_size: tuple[int, int] | None = None) -> Intrinsics:
     """The intrinsics a command-line value names.
 
     Args:
         text: ``nocs-real``, ``nocs-camera``, ``fx,fy,cx,cy[,width,height]`` (see
             :meth:`~catpose.geometry.Intrinsics.parse`) or the path of a JSON file
             (:func:`read_intrinsics`; a value ending in ``.json`` is always a path).
+        image_size: ``(width, height)`` of the image the camera took, the size of a
+            ``fx,fy,cx,cy`` value (without it :meth:`~catpose.geometry.Intrinsics.parse`'s
+            default, 640x480).
 
     Raises:
         InputError: A malformed preset or list of numbers.
@@ -76,4 +79,6 @@ def intrinsics_argument(text: str) -> Intrinsics:
     stripped = text.strip()
     if stripped.lower().endswith(".json") or Path(stripped).is_file():
         return read_intrinsics(stripped)
+    if image_size is not None and len(stripped.split(",")) == 4:
+        stripped = f"{stripped},{int(image_size[0])},{int(image_size[1])}"
     return Intrinsics.parse(stripped)
