@@ -57,6 +57,9 @@ class FileError(CatposeError):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
 
+    def __reduce__(self):  # pickled by its arguments (e.g. from a worker process)
+        return (self.__class__, (self.path, self.problem))
+
 
 class MissingFileError(FileError, FileNotFoundError):
     """A file or folder that should exist does not."""

@@ -53,6 +53,7 @@ from catpose.refine import (
 )
 from catpose.shapes import category_info, template
 from catpose.shapes.parts import template_part
+from catpose.workers import EstimatorWorkers, run_timed
 
 __all__ = [
     "REFINEMENTS",
@@ -303,6 +304,12 @@ class PoseEstimator:
         self.stretch, self.parts = bool(stretch), bool(parts)
         self.renderer_name = renderer or config.register.render.renderer
         self._crops: dict[Intrinsics, object] = {}
+
+    def __getstate__(self) -> dict:
+        # the crop renderers hold Mitsuba scenes: a copy (a worker's) builds its own
+        state = dict(self.__dict__)
+        state["_crops"] = {}
+        return state
 
     @classmethod
     def from_checkpoint(
@@ -686,6 +693,7 @@ class PoseEstimator:
         intrinsics: Intrinsics,
         categories: dict[int, str],
         seed: int = 0,
+        workers: EstimatorWorkers | None = None,
     ) -> FrameEstimate:
         """Estimate every listed instance of one frame, each with its own category.
 
@@ -696,10 +704,14 @@ class PoseEstimator:
             categories: Instance id -> category (e.g. from
                 :func:`catpose.instances.assign_categories`); ids not listed are ignored.
             seed: Seed of instance ``i`` is ``seed + i``.
+            workers: Estimate the instances side by side in these worker processes
+                (:class:`catpose.workers.EstimatorWorkers`, given this estimator); the
+                same poses as without them.
 
         Raises:
             InputError: mismatched shapes, bad depth, an unknown category, a listed id
-                absent from the mask. An instance that cannot be registered is reported
+                absent from the mask.
+            ConfigError: ``workers`` that do not hold this estimator. An instance that cannot be registered is reported
                 in :attr:`FrameEstimate.failures` instead.
         """
         depth, instance_mask = _checked_images(depth, instance_mask, intrinsics)
@@ -713,15 +725,27 @@ class PoseEstimator:
         for instance in names:
             objects |= instance_mask == instance
         up = self.up_direction(depth, objects, intrinsics, seed)
-        poses, failures = {}, {}
+        tasks = {}
         for instance in sorted(names):
             own = instance_mask == instance
-            observed = backproject(depth, intrinsics, own)
-            pixels = pixel_observation(depth, own) if self.refine == "rc" else None
-            try:
-                poses[instance] = self.estimate_points(
-                    observed, intrinsics, names[instance], seed + instance, up=up, pixels=pixels
-                )
-            except DegenerateInputError as exc:
-                failures[instance] = str(exc)
+            tasks[instance] = {
+                "observed": backproject(depth, intrinsics, own),
+                "intrinsics": intrinsics,
+                "category": names[instance],
+                "seed": seed + instance,
+                "up": up,
+                "pixels": pixel_observation(depth, own) if self.refine == "rc" else None,
+            }
+        if workers is None:
+            outcomes = [run_timed(self.estimate_points, task) for task in tasks.values()]
+        else:
+            outcomes = workers.estimate(workers.name_of(self), list(tasks.values()))
+        poses, failures = {}, {}
+        for instance, outcome in zip(tasks, outcomes, strict=True):
+            if isinstance(outcome.error, DegenerateInputError):
+                failures[instance] = str(outcome.error)
+            elif outcome.error is not None:
+                raise outcome.error
+            else:
+                poses[instance] = outcome.value
         return FrameEstimate(poses, failures)

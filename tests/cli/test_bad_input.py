@@ -268,6 +268,7 @@ CASES = {
     "eval data empty": (lambda f: ["eval", "--data", str(f["root"] / "empty"), "--out", str(f["root"] / "rep"), "--methods", "icp"], "no *_gt.json (catpose) or *_meta.txt"),
     "eval negative items": (lambda f: ["eval", "--data", str(f["data"]), "--out", str(f["root"] / "rep"), "--max-items", "-1"], "--max-items must be >= 0"),
     "eval no method": (lambda f: ["eval", "--data", str(f["data"]), "--out", str(f["root"] / "rep"), "--methods", ","], "--methods is empty"),
+    "eval zero workers": (lambda f: ["eval", "--data", str(f["data"]), "--out", str(f["root"] / "rep"), "--methods", "icp", "--workers", "0"], "--workers must be at least 1, got 0"),
     "eval mesh path escapes": (lambda f: ["eval", "--data", str(_damaged_copy(f, "escape", _escape_mesh)), "--out", str(f["root"] / "rep"), "--methods", "icp", "--quiet"], "leaves the dataset folder"),
     "eval degenerate mesh": (lambda f: ["eval", "--data", str(_damaged_copy(f, "flat", _flat_mesh)), "--out", str(f["root"] / "rep"), "--methods", "icp", "--quiet"], "every face has zero area"),
 }  # fmt: skip

@@ -340,3 +340,64 @@ def test_whole_masks_give_every_method_every_pixel_of_the_mask(trained, tmp_path
     assert main([*args, "--out", str(tmp_path / "crops")]) == 0
     assert learned == [crop] * len(expected) and baseline == [crop] * len(expected)
     assert json.loads((tmp_path / "crops" / "metrics.json").read_text())["observed_points"] == crop
+
+
+def test_workers_give_the_poses_of_one_process(trained, tmp_path):
+    """``evaluate(workers=2)`` (two spawned processes, one thread each) gives every method
+    the detections of the evaluation without workers (the same code and seeds; to 1e-9,
+    the rounding of thread-parallel sums), and the report says how the time was measured."""
+    from catpose.eval.evaluate import evaluate
+    from catpose.eval.report import write_report
+
+    data, run = trained
+    methods = ("ours", "ours+rc", "icp")
+    alone = evaluate(data, model=run, methods=methods, progress=False)
+    pooled = evaluate(data, model=run, methods=methods, progress=False, workers=2)
+    assert [t.image for t in pooled.truths] == [t.image for t in alone.truths]
+    for name in methods:
+        one, two = alone.methods[name].detections, pooled.methods[name].detections
+        assert len(one) == len(two) == len(alone.truths)
+        for a, b in zip(one, two, strict=True):
+            # the same up to the rounding of thread-parallel sums (one thread or two)
+            assert np.allclose(a.srt, b.srt, rtol=0.0, atol=1e-9)
+            assert np.allclose(a.size, b.size, rtol=0.0, atol=1e-9)
+            assert abs(a.score - b.score) <= 1e-9
+        assert len(pooled.methods[name].seconds) == len(alone.truths)
+    metrics = write_report(pooled, tmp_path / "pooled", data, run)
+    assert metrics["workers"] == 2
+    assert "**2 worker processes**" in (tmp_path / "pooled" / "report.md").read_text()
+
+
+def test_estimate_frame_with_workers_gives_the_same_poses(trained):
+    """A frame's instances estimated side by side in workers: the poses, sizes and scores
+    of the estimator's own loop; workers not holding the estimator are refused."""
+    from catpose.errors import ConfigError
+    from catpose.geometry import Intrinsics
+    from catpose.io.depth import read_depth_image
+    from catpose.io.nocs import read_nocs_mask
+    from catpose.pipeline import PoseEstimator
+    from catpose.workers import EstimatorWorkers
+
+    data, run = trained
+    depth = torch.from_numpy(read_depth_image(data / "0000_depth.png"))
+    mask = torch.from_numpy(read_nocs_mask(data / "0000_mask.png").astype(np.int64))
+    camera = json.loads((data / "0000_gt.json").read_text())["intrinsics"]
+    intrinsics = Intrinsics(*(camera[k] for k in ("fx", "fy", "cx", "cy", "width", "height")))
+    ids = sorted(int(i) for i in torch.unique(mask) if int(i) not in (0, 255))
+    assert len(ids) >= 2
+    categories = {i: ("mug" if n % 2 else "can") for n, i in enumerate(ids)}
+    estimator = PoseEstimator.from_checkpoint(run, refine="rc")
+    alone = estimator.estimate_frame(depth, mask, intrinsics, categories, seed=3)
+    with EstimatorWorkers({"rc": estimator}, processes=2) as workers:
+        pooled = estimator.estimate_frame(depth, mask, intrinsics, categories, 3, workers)
+        other = PoseEstimator.from_checkpoint(run, refine="icp")
+        with pytest.raises(ConfigError, match="do not hold this estimator"):
+            other.estimate_frame(depth, mask, intrinsics, categories, workers=workers)
+    assert pooled.failures == alone.failures and list(pooled.poses) == list(alone.poses)
+    for instance, pose in alone.poses.items():
+        twin = pooled.poses[instance]
+        close = {"rtol": 0.0, "atol": 1e-9}
+        assert torch.allclose(twin.similarity.matrix(), pose.similarity.matrix(), **close)
+        assert torch.allclose(twin.size, pose.size, **close)
+        assert abs(twin.score - pose.score) <= 1e-9
+        assert torch.allclose(twin.mesh.vertices, pose.mesh.vertices, **close)

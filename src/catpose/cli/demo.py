@@ -53,7 +53,11 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--coarse-views", type=int, default=8, help="views fused per coarse cloud (8)"
     )
-    parser.add_argument("--workers", type=int, default=2, help="scene rendering processes (2)")
+    parser.add_argument(
+        "--workers", type=int, default=2,
+        help="processes that render the scenes and that estimate in the evaluation (2: one per "
+        "core of the machine it was measured on)",
+    )  # fmt: skip
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="recipe override"
     )
@@ -161,7 +165,7 @@ def demo_steps(args: argparse.Namespace) -> list[DemoStep]:
         DemoStep(
             "evaluate Ours, Ours+ICP, Ours+rc and ICP on the test scenes",
             ["eval", "--data", str(test), "--model", str(out), "--out", str(out),
-             "--methods", _METHODS, *q],
+             "--methods", _METHODS, "--workers", str(args.workers), *q],
             _evaluated(out), 110.0,
         ),
     ]  # fmt: skip

@@ -89,6 +89,13 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "does, instead of the model's crop of data.num_points points (the refinements then use "
         "at most catpose.pipeline.REFINE_POINTS, 1024, of them)",
     )  # fmt: skip
+    parser.add_argument(
+        "--workers", type=int, default=1, metavar="N",
+        help="estimate in N worker processes of one thread each (catpose.workers; one per core "
+        "is the useful number: on 2 cores 2 give ~1.7x the throughput of one process, the same "
+        "poses); s/object is then the wall time over the instances. Default 1: no workers, "
+        "s/object is each estimate's own time",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -102,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
         raise MissingFileError(args.data)
     if args.max_items < 0:
         raise InputError("--max-items must be >= 0")
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     if not methods:
         raise InputError("--methods is empty")
@@ -149,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     evaluation = evaluate(
         args.data, args.model, methods, args.iou_mode, args.max_items, progress=not args.quiet,
         protocol=args.protocol, cage_strength=args.cage_strength, dataset_options=options, ablation_models=ablations,
-        support=not args.no_support, whole_masks=args.whole_masks,
+        support=not args.no_support, whole_masks=args.whole_masks, workers=args.workers,
     )  # fmt: skip
     metrics = write_report(evaluation, args.out, args.data, args.model)
     print(summary_table(metrics))

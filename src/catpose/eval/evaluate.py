@@ -22,12 +22,13 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from catpose.data import ObjectCropDataset
-from catpose.errors import CatposeError, ConfigError
+from catpose.errors import ConfigError
 from catpose.eval.add_metrics import add, add_s, auc
 from catpose.eval.baselines import icp_baseline
 from catpose.eval.nocs_metrics import (
@@ -42,6 +43,7 @@ from catpose.eval.shape_metrics import shape_chamfer
 from catpose.geometry import Similarity, sample_surface
 from catpose.pipeline import box_pose, refinement_sample
 from catpose.shapes import template
+from catpose.workers import run_timed
 
 __all__ = ["ABLATION_KINDS", "METHODS", "PROTOCOLS", "MethodResult", "Evaluation", "evaluate"]
 
@@ -125,6 +127,8 @@ class Evaluation:
     protocol: str = "category"
     observed_points: int | str = 1024
     """Observed points per instance: the crops' count, or ``"whole mask"``."""
+    workers: int = 1
+    """Worker processes that estimated (1: none, the seconds are each estimate's own)."""
     _curves: dict = field(default_factory=dict, repr=False)
 
     def curves(self, name: str):
@@ -141,6 +145,7 @@ class Evaluation:
             "iou_mode": self.iou_mode,
             "protocol": self.protocol,
             "observed_points": self.observed_points,
+            "workers": self.workers,
             "instances": len(self.truths),
             "methods": {},
         }
@@ -164,6 +169,123 @@ class Evaluation:
         return out
 
 
+CHUNK_PER_WORKER = 32
+"""Instances a chunk of ``evaluate(workers=N)`` holds per worker: each method estimates a
+chunk's instances before the next method (the memory held is a chunk's crops)."""
+
+
+class _Prepared(NamedTuple):
+    """One instance's crop and what its metrics need, loaded once for every method."""
+
+    index: int
+    item: dict
+    truth_box: GroundTruthBox
+    true_mesh: object
+    base: object
+    template_cd: float
+    model_points: np.ndarray
+
+
+def _prepared(dataset, index: int, protocol: str, cage_strength: float, meshes: dict):
+    item = dataset[index]
+    truth = item["ground_truth"]
+    truth_sim = Similarity.from_matrix(truth.sRT)
+    box_size = (truth.size / truth_sim.scale).numpy()
+    bbox = item["bbox"].numpy()
+    truth_box = GroundTruthBox(
+        item["frame"], item["category"], truth.sRT.numpy(), box_size, truth.handle_visible, bbox
+    )
+    if truth.mesh not in meshes:
+        meshes[truth.mesh] = dataset.truth_mesh(truth)
+    true_mesh = meshes[truth.mesh]
+    model_points = sample_surface(
+        true_mesh.vertices.double(), true_mesh.faces, 512, torch.Generator().manual_seed(index)
+    ).numpy()
+    base = template(item["category"])
+    if protocol == "instance":
+        base = _perturbed_instance(true_mesh, truth.mesh, cage_strength)
+    template_cd = shape_chamfer(base, true_mesh, 2048, index)  # the same for every method
+    return _Prepared(index, item, truth_box, true_mesh, base, template_cd, model_points)
+
+
+_ICP_CROPS: dict = {}  # the ICP baseline's crop renderers (its score), per camera
+
+
+def icp_estimate(mesh, points: torch.Tensor, intrinsics, seed: int) -> tuple[Similarity, float]:
+    """The ICP baseline on one crop: its pose from the ``(N, 3)`` points'
+    :func:`~catpose.pipeline.refinement_sample` and its score."""
+    sample = refinement_sample(points, seed)
+    pose = icp_baseline(mesh, sample)
+    return pose, _icp_score(_ICP_CROPS, intrinsics, pose, mesh, sample)
+
+
+def _estimated(name, items, estimator, pool, support: bool, whole_masks: bool):
+    """Method ``name``'s outcomes on ``items`` and each one's seconds: its own time
+    without ``pool``, the chunk's wall time shared equally with it (the throughput of the
+    workers); a learned method on the table also pays for its frame's plane fit (once)."""
+    if name == "icp":
+        tasks = [
+            {"mesh": p.base, "points": p.item["points"].double(),
+             "intrinsics": p.item["intrinsics"], "seed": p.index}
+            for p in items
+        ]  # fmt: skip
+    else:
+        tasks = [
+            {"observed": p.item["points"].double(), "intrinsics": p.item["intrinsics"],
+             "category": p.item["category"], "seed": p.index, "template_mesh": p.base,
+             "deform": name != "ours-nodef", "up": p.item.get("up") if support else None,
+             "pixels": p.item.get("pixels")}
+            for p in items
+        ]  # fmt: skip
+    start = time.perf_counter()
+    if pool is None:
+        function = icp_estimate if name == "icp" else estimator.estimate_points
+        outcomes = [run_timed(function, task) for task in tasks]
+        seconds = [outcome.seconds for outcome in outcomes]
+    else:
+        if name == "icp":
+            outcomes = pool.map(icp_estimate, tasks)
+        else:
+            outcomes = pool.estimate(name, tasks)
+        seconds = [(time.perf_counter() - start) / len(items)] * len(items)
+    planes = [p.item.get("up_seconds", 0.0) if support and name != "icp" else 0.0 for p in items]
+    return outcomes, [spent + plane for spent, plane in zip(seconds, planes, strict=True)]
+
+
+def _record(evaluation, name: str, prepared: _Prepared, outcome, seconds: float) -> None:
+    """Add one method's outcome on one instance to ``evaluation``."""
+    result = evaluation.methods[name]
+    result.seconds.append(seconds)
+    if outcome.error is not None:
+        result.failures += 1
+        return
+    truth, index = prepared.item["ground_truth"], prepared.index
+    category, frame = prepared.item["category"], prepared.item["frame"]
+    if name == "icp":
+        (pose, score), mesh = outcome.value, prepared.base
+    else:
+        estimate = outcome.value
+        mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
+    srt, extents = box_pose(pose, mesh)
+    bbox = prepared.truth_box.bbox
+    result.detections.append(Detection(frame, category, srt, extents, score, bbox))
+    degrees, cm = rotation_translation_error(srt, truth.sRT.numpy(), category, truth.handle_visible)
+    result.scores.append(score)
+    result.within_10deg5cm.append(degrees <= 10.0 and cm <= 5.0)
+    result.chamfer.setdefault(category, []).append(
+        shape_chamfer(mesh, prepared.true_mesh, 2048, index)
+    )
+    result.template_chamfer.setdefault(category, []).append(prepared.template_cd)
+    predicted = pose.matrix().double().numpy()
+    model_points = prepared.model_points
+    result.add.append(add(model_points, predicted, truth.sRT.numpy()))
+    result.add_s.append(add_s(model_points, predicted, truth.sRT.numpy()))
+    evaluation.frames[frame]["instances"].append(
+        {"method": name, "srt": srt, "extents": extents, "truth_srt": truth.sRT.numpy(),
+         "truth_extents": prepared.truth_box.size}
+    )  # fmt: skip
+
+
 def evaluate(
     data: Path,
     model: Path | None = None,
@@ -178,6 +300,7 @@ def evaluate(
     ablation_models: dict[str, Path] | None = None,
     support: bool = True,
     whole_masks: bool = False,
+    workers: int = 1,
 ) -> Evaluation:
     """Evaluate ``methods`` on every crop of ``data`` (ground truth used here only).
 
@@ -191,6 +314,11 @@ def evaluate(
     included, and the refinements turn only about it); the ICP baseline never uses it.
     A method's seconds per object are its estimate's, plus for a learned method with
     ``support`` the frame's plane fit, charged to the frame's first instance.
+    ``workers`` > 1 estimates in that many worker processes
+    (:class:`catpose.workers.EstimatorWorkers`, one thread each), method after method
+    over chunks of instances; a method's seconds per object are then its chunks' wall
+    time over their instances (the throughput), the workers' start not counted (as the
+    models' loading is not).
     ``whole_masks``: every method gets every valid pixel of the instance mask instead of
     a ``num_points`` crop, as :meth:`~catpose.pipeline.PoseEstimator.estimate_frame` and
     ``catpose estimate`` give them (the learned methods' network then sees its own sample
@@ -198,9 +326,14 @@ def evaluate(
     baseline gets that sample too).
 
     Raises:
-        ConfigError: an unknown method, or a learned method without ``model``.
+        ConfigError: an unknown method, a learned method without ``model``, ``workers``
+            below 1.
     """
     from tqdm import tqdm
+
+    if int(workers) < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
+    workers = int(workers)
 
     if protocol not in PROTOCOLS:
         raise ConfigError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
@@ -239,69 +372,35 @@ def evaluate(
     count = min(len(dataset), max_items) if max_items else len(dataset)
     evaluation = Evaluation(
         iou_mode, [], {m: MethodResult() for m in methods}, protocol=protocol,
-        observed_points="whole mask" if whole_masks else num_points,
+        observed_points="whole mask" if whole_masks else num_points, workers=workers,
     )  # fmt: skip
     meshes: dict[str, object] = {}
-    crops: dict = {}  # the ICP baseline's crop renderers (its score), per camera
-    for index in tqdm(range(count), desc="eval", disable=not progress, dynamic_ncols=True):
-        item = dataset[index]
-        truth = item["ground_truth"]
-        category, frame = item["category"], item["frame"]
-        truth_sim = Similarity.from_matrix(truth.sRT)
-        box_size = (truth.size / truth_sim.scale).numpy()
-        points = item["points"].double()
-        bbox = item["bbox"].numpy()
-        evaluation.truths.append(
-            GroundTruthBox(frame, category, truth.sRT.numpy(), box_size, truth.handle_visible, bbox)
-        )
-        evaluation.frames.setdefault(frame, {"intrinsics": item["intrinsics"], "instances": []})
-        if truth.mesh not in meshes:
-            meshes[truth.mesh] = dataset.truth_mesh(truth)
-        true_mesh = meshes[truth.mesh]
-        model_points = sample_surface(
-            true_mesh.vertices.double(), true_mesh.faces, 512, torch.Generator().manual_seed(index)
-        ).numpy()
-        base = template(category)
-        if protocol == "instance":
-            base = _perturbed_instance(true_mesh, truth.mesh, cage_strength)
-        template_cd = shape_chamfer(base, true_mesh, 2048, index)  # the same for every method
-        for name in methods:
-            result = evaluation.methods[name]
-            # A learned method on the table also pays for the frame's plane fit (once).
-            plane = item.get("up_seconds", 0.0) if support and name != "icp" else 0.0
-            start = time.perf_counter()
-            try:
-                if name == "icp":
-                    mesh, sample = base, refinement_sample(points, index)
-                    pose = icp_baseline(mesh, sample)
-                    score = _icp_score(crops, item["intrinsics"], pose, mesh, sample)
-                else:
-                    estimate = estimators[name].estimate_points(
-                        points, item["intrinsics"], category, seed=index,
-                        template_mesh=base, deform=name != "ours-nodef",
-                        up=item.get("up") if support else None, pixels=item.get("pixels"),
-                    )  # fmt: skip
-                    mesh, pose, score = estimate.mesh, estimate.similarity, estimate.score
-            except CatposeError:
-                result.failures += 1
-                result.seconds.append(time.perf_counter() - start + plane)
-                continue
-            result.seconds.append(time.perf_counter() - start + plane)
-            srt, extents = box_pose(pose, mesh)
-            result.detections.append(Detection(frame, category, srt, extents, score, bbox))
-            degrees, cm = rotation_translation_error(
-                srt, truth.sRT.numpy(), category, truth.handle_visible
-            )
-            result.scores.append(score)
-            result.within_10deg5cm.append(degrees <= 10.0 and cm <= 5.0)
-            result.chamfer.setdefault(category, []).append(
-                shape_chamfer(mesh, true_mesh, 2048, index)
-            )
-            result.template_chamfer.setdefault(category, []).append(template_cd)
-            predicted = pose.matrix().double().numpy()
-            result.add.append(add(model_points, predicted, truth.sRT.numpy()))
-            result.add_s.append(add_s(model_points, predicted, truth.sRT.numpy()))
-            evaluation.frames[frame]["instances"].append(
-                {"method": name, "srt": srt, "extents": extents, "truth_srt": truth.sRT.numpy(), "truth_extents": box_size}
-            )  # fmt: skip
+    pool = None
+    if workers > 1:
+        from catpose.workers import EstimatorWorkers
+
+        pool = EstimatorWorkers(estimators or {"icp": None}, processes=workers)
+    chunk = max(1, CHUNK_PER_WORKER * workers)
+    bar = tqdm(total=count, desc="eval", disable=not progress, dynamic_ncols=True)
+    try:
+        for first in range(0, count, chunk):
+            items = []
+            for index in range(first, min(count, first + chunk)):
+                items.append(_prepared(dataset, index, protocol, cage_strength, meshes))
+                evaluation.truths.append(items[-1].truth_box)
+                frame = items[-1].truth_box.image
+                evaluation.frames.setdefault(
+                    frame, {"intrinsics": items[-1].item["intrinsics"], "instances": []}
+                )
+            for name in methods:
+                outcomes, seconds = _estimated(
+                    name, items, estimators.get(name), pool, support, whole_masks
+                )
+                for prepared, outcome, spent in zip(items, outcomes, seconds, strict=True):
+                    _record(evaluation, name, prepared, outcome, spent)
+            bar.update(len(items))
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.close()
     return evaluation

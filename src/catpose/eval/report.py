@@ -172,7 +172,13 @@ def write_report(evaluation, out: Path, data: Path, model: Path | None, overlays
             if evaluation.iou_mode == "legacy"
             else " (per-axis extents)"
         )
-        + f"; observed points per instance: **{evaluation.observed_points}**",
+        + f"; observed points per instance: **{evaluation.observed_points}**"
+        + (
+            f"; **{evaluation.workers} worker processes** (s/object: the wall time over the "
+            "instances, the throughput)"
+            if evaluation.workers > 1
+            else ""
+        ),
         "",
         "## NOCS metrics (mAP %, mean over classes)",
         "",
