@@ -171,7 +171,8 @@ class Evaluation:
 
 CHUNK_PER_WORKER = 32
 """Instances a chunk of ``evaluate(workers=N)`` holds per worker: each method estimates a
-chunk's instances before the next method (the memory held is a chunk's crops)."""
+chunk's instances before the next method (the memory held is a chunk's crops; the
+progress bar moves a chunk at a time). Without workers the chunk is one instance."""
 
 
 class _Prepared(NamedTuple):
@@ -380,7 +381,7 @@ def evaluate(
         from catpose.workers import EstimatorWorkers
 
         pool = EstimatorWorkers(estimators or {"icp": None}, processes=workers)
-    chunk = max(1, CHUNK_PER_WORKER * workers)
+    chunk = 1 if pool is None else CHUNK_PER_WORKER * workers  # alone: instance by instance
     bar = tqdm(total=count, desc="eval", disable=not progress, dynamic_ncols=True)
     try:
         for first in range(0, count, chunk):
