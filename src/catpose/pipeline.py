@@ -706,13 +706,13 @@ class PoseEstimator:
             seed: Seed of instance ``i`` is ``seed + i``.
             workers: Estimate the instances side by side in these worker processes
                 (:class:`catpose.workers.EstimatorWorkers`, given this estimator); the
-                same poses as without them.
+                same poses as without them, to the rounding of thread-parallel sums.
 
         Raises:
             InputError: mismatched shapes, bad depth, an unknown category, a listed id
-                absent from the mask.
-            ConfigError: ``workers`` that do not hold this estimator. An instance that cannot be registered is reported
+                absent from the mask. An instance that cannot be registered is reported
                 in :attr:`FrameEstimate.failures` instead.
+            ConfigError: ``workers`` that do not hold this estimator.
         """
         depth, instance_mask = _checked_images(depth, instance_mask, intrinsics)
         depth = depth.double()

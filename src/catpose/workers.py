@@ -119,7 +119,11 @@ class EstimatorWorkers:
             initargs=(payload, self.threads),
         )
         # spawn every worker now: each start task holds its worker until all are up
-        self._wait([self._pool.submit(_ready, 0.5) for _ in range(self.processes)])
+        try:
+            self._wait([self._pool.submit(_ready, 0.5) for _ in range(self.processes)])
+        except BackendError:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            raise
 
     def name_of(self, estimator: Any) -> str:
         """The name the workers hold ``estimator`` under.

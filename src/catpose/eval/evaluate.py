@@ -212,7 +212,7 @@ def _prepared(dataset, index: int, protocol: str, cage_strength: float, meshes: 
 _ICP_CROPS: dict = {}  # the ICP baseline's crop renderers (its score), per camera
 
 
-def icp_estimate(mesh, points: torch.Tensor, intrinsics, seed: int) -> tuple[Similarity, float]:
+def _icp_estimate(mesh, points: torch.Tensor, intrinsics, seed: int) -> tuple[Similarity, float]:
     """The ICP baseline on one crop: its pose from the ``(N, 3)`` points'
     :func:`~catpose.pipeline.refinement_sample` and its score."""
     sample = refinement_sample(points, seed)
@@ -220,7 +220,7 @@ def icp_estimate(mesh, points: torch.Tensor, intrinsics, seed: int) -> tuple[Sim
     return pose, _icp_score(_ICP_CROPS, intrinsics, pose, mesh, sample)
 
 
-def _estimated(name, items, estimator, pool, support: bool, whole_masks: bool):
+def _estimated(name, items, estimator, pool, support: bool):
     """Method ``name``'s outcomes on ``items`` and each one's seconds: its own time
     without ``pool``, the chunk's wall time shared equally with it (the throughput of the
     workers); a learned method on the table also pays for its frame's plane fit (once)."""
@@ -240,12 +240,12 @@ def _estimated(name, items, estimator, pool, support: bool, whole_masks: bool):
         ]  # fmt: skip
     start = time.perf_counter()
     if pool is None:
-        function = icp_estimate if name == "icp" else estimator.estimate_points
+        function = _icp_estimate if name == "icp" else estimator.estimate_points
         outcomes = [run_timed(function, task) for task in tasks]
         seconds = [outcome.seconds for outcome in outcomes]
     else:
         if name == "icp":
-            outcomes = pool.map(icp_estimate, tasks)
+            outcomes = pool.map(_icp_estimate, tasks)
         else:
             outcomes = pool.estimate(name, tasks)
         seconds = [(time.perf_counter() - start) / len(items)] * len(items)
@@ -394,9 +394,7 @@ def evaluate(
                     frame, {"intrinsics": items[-1].item["intrinsics"], "instances": []}
                 )
             for name in methods:
-                outcomes, seconds = _estimated(
-                    name, items, estimators.get(name), pool, support, whole_masks
-                )
+                outcomes, seconds = _estimated(name, items, estimators.get(name), pool, support)
                 for prepared, outcome, spent in zip(items, outcomes, seconds, strict=True):
                     _record(evaluation, name, prepared, outcome, spent)
             bar.update(len(items))
