@@ -81,5 +81,33 @@ def test_names_and_sizes_are_checked(workers):
 
 def test_a_dead_worker_is_a_backend_error():
     with EstimatorWorkers({"double": CentroidEstimator(2.0)}, processes=1) as pool:
+        payload = pool._payload
+        assert os.path.isfile(payload)  # the estimators, read by each starting worker
         with pytest.raises(BackendError, match="worker process died"):
             pool.map(die, [{}])
+    assert not os.path.exists(payload)  # removed when the workers stop
+
+
+def test_an_unguarded_script_fails_with_a_message_instead_of_hanging(tmp_path):
+    """A script that starts workers outside ``if __name__ == "__main__":`` is run again by
+    each spawned worker, which then dies starting its own: the parent gets a BackendError
+    naming the guard, within seconds, also with an estimator of megabytes (whose start data,
+    sent through the spawn pipe, once blocked the parent for ever)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    support = Path(__file__).resolve().parent / "support"
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        f"import sys\nsys.path.insert(0, {str(support)!r})\n"
+        "from worker_doubles import CentroidEstimator, threads_and_pid\n"
+        "from catpose.workers import EstimatorWorkers\n"
+        "workers = EstimatorWorkers({'double': CentroidEstimator(2.0, 10**6)}, processes=1)\n"
+        "print(workers.map(threads_and_pid, [{}]))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode != 0
+    assert "BackendError" in done.stderr and '__name__ == "__main__"' in done.stderr

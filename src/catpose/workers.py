@@ -14,7 +14,8 @@ The workers are spawned (not forked: Dr.Jit's and Embree's thread pools do not s
 fork) and take a few seconds to start (~2 s with the demo model); start them once and
 reuse them. Spawning re-imports the script that starts them as ``__mp_main__``, so a
 script must start them under ``if __name__ == "__main__":`` (else each worker runs the
-script again and the pool hangs; Python's multiprocessing rule). Each estimate in a worker
+script again and dies starting workers of its own: a :class:`~catpose.errors.BackendError`
+in the parent; Python's multiprocessing rule). Each estimate in a worker
 is the one the parent would compute, the same code and seeds: on the demo's 78 test
 instances the poses were the same to ~1e-17 (the rounding of thread-parallel sums,
 ``tests/eval/test_eval_cli.py``).
@@ -25,7 +26,9 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import tempfile
 import time
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -64,12 +67,13 @@ def run_timed(function: Callable[..., Any], kwargs: Mapping[str, Any]) -> Outcom
 _ESTIMATORS: dict[str, Any] = {}  # a worker's own estimators, by name
 
 
-def _start_worker(payload: bytes, threads: int) -> None:
+def _start_worker(payload: str, threads: int) -> None:
     os.environ["CATPOSE_THREADS"] = str(threads)  # read when the backend starts
     import torch
 
     torch.set_num_threads(threads)
-    _ESTIMATORS.update(pickle.loads(payload))
+    with open(payload, "rb") as file:
+        _ESTIMATORS.update(pickle.load(file))
 
 
 def _estimate(name: str, kwargs: Mapping[str, Any]) -> Outcome:
@@ -78,6 +82,13 @@ def _estimate(name: str, kwargs: Mapping[str, Any]) -> Outcome:
 
 def _call(function: Callable[..., Any], kwargs: Mapping[str, Any]) -> Outcome:
     return run_timed(function, kwargs)
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
 
 
 def _ready(seconds: float) -> int:
@@ -111,18 +122,24 @@ class EstimatorWorkers:
             raise ConfigError("EstimatorWorkers needs at least one estimator")
         self.processes, self.threads = int(processes), int(threads)
         self._names = {id(estimator): name for name, estimator in estimators.items()}
-        payload = pickle.dumps(dict(estimators))
+        # The estimators reach the workers through a file, not the spawn pipe: a worker
+        # that dies before reading megabytes from that pipe would leave this process
+        # blocked writing them (the parent holds the pipe's other end until then).
+        handle, self._payload = tempfile.mkstemp(prefix="catpose-workers-", suffix=".pkl")
+        self._remove_payload = weakref.finalize(self, _remove, self._payload)
+        with os.fdopen(handle, "wb") as file:
+            pickle.dump(dict(estimators), file)
         self._pool = ProcessPoolExecutor(
             self.processes,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_start_worker,
-            initargs=(payload, self.threads),
+            initargs=(self._payload, self.threads),
         )
         # spawn every worker now: each start task holds its worker until all are up
         try:
             self._wait([self._pool.submit(_ready, 0.5) for _ in range(self.processes)])
         except BackendError:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self.close()
             raise
 
     def name_of(self, estimator: Any) -> str:
@@ -167,13 +184,15 @@ class EstimatorWorkers:
             return [future.result() for future in futures]
         except BrokenProcessPool as exc:
             raise BackendError(
-                f"a catpose worker process died ({exc}); run with fewer workers, or "
-                f"without them, to see its error"
+                f"a catpose worker process died ({exc}); a script must start the workers "
+                f'under `if __name__ == "__main__":`; run without workers to see an '
+                f"estimate's own error"
             ) from None
 
     def close(self) -> None:
         """Stop the workers."""
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._remove_payload()
 
     def __enter__(self) -> EstimatorWorkers:
         return self

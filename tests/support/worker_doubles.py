@@ -10,10 +10,12 @@ from catpose.errors import DegenerateInputError, MissingFileError
 
 class CentroidEstimator:
     """Stands in for a PoseEstimator: the points' centroid times ``factor``, refusing
-    clouds of fewer than 8 points as the real one does."""
+    clouds of fewer than 8 points as the real one does; ``ballast`` float64 zeros make it
+    as large to pickle as a real model (the demo's: ~6 MB)."""
 
-    def __init__(self, factor: float):
+    def __init__(self, factor: float, ballast: int = 0):
         self.factor = factor
+        self.ballast = torch.zeros(ballast, dtype=torch.float64)  # bytes to pickle
 
     def estimate_points(self, observed: torch.Tensor, seed: int = 0):
         if observed.shape[0] < 8:
