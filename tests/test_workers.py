@@ -106,8 +106,12 @@ def test_an_unguarded_script_fails_with_a_message_instead_of_hanging(tmp_path):
         "workers = EstimatorWorkers({'double': CentroidEstimator(2.0, 10**6)}, processes=1)\n"
         "print(workers.map(threads_and_pid, [{}]))\n"
     )
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
     done = subprocess.run(
-        [sys.executable, str(script)], capture_output=True, text=True, timeout=120
-    )
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+        env={**os.environ, "TMPDIR": str(temporary)},
+    )  # fmt: skip
     assert done.returncode != 0
     assert "BackendError" in done.stderr and '__name__ == "__main__"' in done.stderr
+    assert list(temporary.glob("catpose-workers-*")) == []  # neither process left its file

@@ -138,8 +138,9 @@ class EstimatorWorkers:
         # spawn every worker now: each start task holds its worker until all are up
         try:
             self._wait([self._pool.submit(_ready, 0.5) for _ in range(self.processes)])
-        except BackendError:
-            self.close()
+        except BaseException:  # a worker died, or this process may not spawn: clean up
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._remove_payload()
             raise
 
     def name_of(self, estimator: Any) -> str:
