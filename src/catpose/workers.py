@@ -80,10 +80,6 @@ def _estimate(name: str, kwargs: Mapping[str, Any]) -> Outcome:
     return run_timed(_ESTIMATORS[name].estimate_points, kwargs)
 
 
-def _call(function: Callable[..., Any], kwargs: Mapping[str, Any]) -> Outcome:
-    return run_timed(function, kwargs)
-
-
 def _remove(path: str) -> None:
     try:
         os.unlink(path)
@@ -177,7 +173,7 @@ class EstimatorWorkers:
         Raises:
             BackendError: a worker died.
         """
-        return self._wait([self._pool.submit(_call, function, task) for task in tasks])
+        return self._wait([self._pool.submit(run_timed, function, task) for task in tasks])
 
     @staticmethod
     def _wait(futures: list) -> list:
