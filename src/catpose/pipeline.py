@@ -19,6 +19,7 @@ import torch
 
 from catpose.errors import ConfigError, DegenerateInputError, InputError
 from catpose.geometry import Affine, Intrinsics, Similarity, TriangleMesh, backproject
+from catpose.geometry.plane import Plane
 from catpose.models import DeformNet, RegistrationNet, surface_points
 from catpose.refine import (
     BOXED_PARTS,
@@ -44,6 +45,7 @@ from catpose.refine import (
     runner_ups,
     select_hypothesis,
     select_part_hypothesis,
+    stand_on,
     stretched_shape,
     support_plane,
     touches_image_border,
@@ -60,6 +62,7 @@ __all__ = [
     "DEFAULT_REFINEMENT",
     "MIN_OBSERVED_POINTS",
     "REFINE_POINTS",
+    "STAND_REFINEMENTS",
     "FrameEstimate",
     "PoseResult",
     "PoseEstimator",
@@ -90,6 +93,20 @@ test scenes 86.1 / 39.5 / 80.2 / 87.2 against 84.3 / 43.3 / 76.8 / 80.0. With d8
 inference (score at 5 %, patience 5) it is 0.8-0.9 ahead on each of the three sets (2d57cb5's
 draw), at 0.26-0.32 s/object. ``select`` is the faster choice (no gradient steps, 0.5-0.7
 of the time), ``icp`` the fastest that refines."""
+
+STAND_REFINEMENTS = ("none", "icp")
+"""The refinements whose start is stood on the supporting plane when the estimate is given
+it (:func:`catpose.refine.stand_on`: the network's upright box stretched along the
+normal to the observed top's height, its bottom set on the plane; the deformed mesh
+stretched with it). Measured with the demo model (19d1ea68 / ededb47c) on the two
+development sets (tabletop-spec 93 / demo-spec 139 instances; IoU50 / IoU75 / 5deg2cm /
+10deg5cm, shape CD x1e-3): Ours 60.7 / 22.4 / 29.8 / 47.9, 3.45 -> 67.0 / 29.0 / 39.0 /
+50.8, 2.74 and 68.2 / 27.4 / 38.1 / 58.8, 2.86 -> 74.3 / 36.9 / 50.0 / 59.1, 2.25 (the ICP
+baseline 55.0 and 66.0 IoU50); Ours+ICP 66.4 / 23.5 / 37.7 / 56.1 -> 72.1 / 38.7 / 43.8 /
+65.4 and 75.4 / 37.7 / 53.4 / 66.6 -> 77.9 / 48.8 / 55.8 / 69.0. Not for ``select`` and
+``rc``: render-and-compare fits the mesh's stretch and parts itself, and from the stood
+start it lost (IoU50 / 5deg5cm / 10deg5cm 87.9 / 80.2 / 82.2 -> 86.6 / 80.2 / 82.8 and
+95.5 / 93.1 / 94.1 -> 93.3 / 87.1 / 89.0; laptops 80.0 -> 57.0 at 10deg5cm on the first)."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
@@ -485,6 +502,7 @@ class PoseEstimator:
         deform: bool = True,
         up: torch.Tensor | None = None,
         pixels: PixelObservation | None = None,
+        plane: Plane | None = None,
     ) -> PoseResult:
         """Estimate from ``(N, 3)`` observed camera-frame points (already masked).
 
@@ -503,8 +521,29 @@ class PoseEstimator:
                 upright on it (the smallest rotation that takes the object's +y onto
                 ``up``; ``refine="none"`` stops there) and the refinements turn the
                 object only about it.
+            pixels: The instance's depth and mask around it (:func:`catpose.refine.
+                pixel_observation`) for render-and-compare; rebuilt from ``observed``
+                when None.
+            plane: The plane the object stands on (:meth:`supporting_plane`), instead of
+                ``up``: ``up`` is its normal, and for :data:`STAND_REFINEMENTS` the upright
+                box is stood on it (:func:`catpose.refine.stand_on`: as tall as the
+                observed top's height above it, its bottom on it).
+
+        Raises:
+            InputError: ``up`` not a ``(3,)`` tensor, ``plane`` not a
+                :class:`~catpose.geometry.Plane`, both given, an unknown category.
+            DegenerateInputError: fewer than :data:`MIN_OBSERVED_POINTS` points, or no
+                well-posed registration.
         """
         info = category_info(category)
+        if plane is not None:
+            if not isinstance(plane, Plane):
+                raise InputError(
+                    f"plane must be a catpose.geometry.Plane, got {type(plane).__name__}"
+                )
+            if up is not None:
+                raise InputError("give up or plane, not both (up is the plane's normal)")
+            up = plane.normal
         if up is not None and not (isinstance(up, torch.Tensor) and up.shape == (3,)):
             got = tuple(up.shape) if isinstance(up, torch.Tensor) else type(up).__name__
             raise InputError(f"up must be a (3,) tensor, got {got}")
@@ -549,6 +588,8 @@ class PoseEstimator:
         axis = None if up is None else up.double()
         if axis is not None:
             similarity = upright(similarity, axis)
+        if plane is not None and self.refine in STAND_REFINEMENTS:
+            similarity, mesh = stand_on(similarity, mesh, plane, observed.double())
 
         def icp_from(
             start: Similarity, scaled: bool = True, shape: TriangleMesh | None = None
@@ -671,9 +712,11 @@ class PoseEstimator:
         """
         depth, mask = _checked_images(depth, mask, intrinsics)
         observed = backproject(depth.double(), intrinsics, mask.bool())
-        up = self.up_direction(depth, mask.bool(), intrinsics, seed)
+        plane = self.supporting_plane(depth, mask.bool(), intrinsics, seed)
         pixels = pixel_observation(depth, mask.bool()) if self.refine == "rc" else None
-        return self.estimate_points(observed, intrinsics, category, seed, up=up, pixels=pixels)
+        return self.estimate_points(
+            observed, intrinsics, category, seed, pixels=pixels, plane=plane
+        )
 
     def up_direction(
         self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
@@ -681,10 +724,18 @@ class PoseEstimator:
         """The ``(3,)`` camera-frame normal of the plane the objects stand on, found in
         ``depth`` outside the ``objects`` mask, or None (``support`` off or no plane in
         view)."""
+        plane = self.supporting_plane(depth, objects, intrinsics, seed)
+        return None if plane is None else plane.normal
+
+    def supporting_plane(
+        self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
+    ) -> Plane | None:
+        """The plane the objects stand on (camera frame, normal towards the camera), found
+        in ``depth`` outside the ``objects`` mask by :func:`catpose.refine.support_plane`,
+        or None (``support`` off or no plane in view)."""
         if not self.support:
             return None
-        plane = support_plane(depth, objects, intrinsics, seed=seed)
-        return None if plane is None else plane.normal
+        return support_plane(depth, objects, intrinsics, seed=seed)
 
     def estimate_frame(
         self,
@@ -724,7 +775,7 @@ class PoseEstimator:
         objects = torch.zeros_like(instance_mask, dtype=torch.bool)
         for instance in names:
             objects |= instance_mask == instance
-        up = self.up_direction(depth, objects, intrinsics, seed)
+        plane = self.supporting_plane(depth, objects, intrinsics, seed)
         tasks = {}
         for instance in sorted(names):
             own = instance_mask == instance
@@ -733,7 +784,7 @@ class PoseEstimator:
                 "intrinsics": intrinsics,
                 "category": names[instance],
                 "seed": seed + instance,
-                "up": up,
+                "plane": plane,
                 "pixels": pixel_observation(depth, own) if self.refine == "rc" else None,
             }
         if workers is None:

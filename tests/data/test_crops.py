@@ -237,15 +237,21 @@ def test_reads_a_bop_scene_with_its_models_in_millimetres(dataset_dir, tmp_path)
 
 def test_support_gives_the_table_normal_the_objects_stand_on(dataset_dir):
     """Synth scenes stand every object upright on the table: the plane found outside the
-    masks must be normal to each object's true +y (the oracle: gt.json's pose)."""
+    masks must be normal to each object's true +y and pass through the bottom of its box
+    (the oracle: gt.json's pose and size)."""
     data = ObjectCropDataset(dataset_dir, num_points=64, ground_truth=True, support=True)
     for i in range(len(data)):
         item = data[i]
         truth = Similarity.from_matrix(item["ground_truth"].sRT.double())
         assert item["up"] is not None
+        assert torch.equal(item["plane"].normal, item["up"])
         cosine = float(item["up"] @ truth.rotation[:, 1])
         assert cosine > np.cos(np.radians(1.0))
-    assert "up" not in ObjectCropDataset(dataset_dir, num_points=64)[0]
+        height = float(item["ground_truth"].size[1])  # metres
+        bottom = truth.translation - height / 2 * truth.rotation[:, 1]
+        assert abs(float(item["plane"].distances(bottom[None])[0])) < 0.005
+    plain = ObjectCropDataset(dataset_dir, num_points=64)[0]
+    assert "up" not in plain and "plane" not in plain
 
 
 def test_each_frame_charges_its_plane_fit_once(dataset_dir, monkeypatch):

@@ -198,8 +198,9 @@ def test_ablations_evaluate_no_deformation_and_sibling_runs(trained, tmp_path):
                  "--deform", str(points / "deform" / "last.ckpt"), "--quiet",
                  "--set", "register.optim.epochs=1"]) == 0  # fmt: skip
     out = tmp_path / "abl"
+    # without the table (--no-support): on it, Ours's mesh is stretched to stand on it
     assert main(["eval", "--data", str(data), "--model", str(run), "--out", str(out), "--methods", "ours",
-                 "--ablations", "--quiet", "--max-items", "4"]) == 0  # fmt: skip
+                 "--ablations", "--quiet", "--max-items", "4", "--no-support"]) == 0  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
     assert {"ours", "ours-nodef", "ours[no-render]", "ours[no-register]"} <= set(metrics["methods"])
     assert metrics["methods"]["ours[no-register]"]["failures"] == 0

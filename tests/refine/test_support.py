@@ -1,7 +1,7 @@
 """The supporting plane as the up axis: the plane of a constructed depth image, the
-upright turn (hand-worked), and ICP that turns only about the plane's normal recovering a
+upright turn (hand-worked), ICP that turns only about the plane's normal recovering a
 tilted start where free ICP does not (the oracle: the pose a trimesh ray cast was made
-from)."""
+from), and a box stood on the plane as tall as the ray-cast box it sees."""
 
 import math
 
@@ -14,9 +14,11 @@ from catpose import backend
 from catpose.errors import InputError
 from catpose.eval.baselines import UPRIGHT
 from catpose.geometry import Similarity, TriangleMesh, geodesic_angle
+from catpose.geometry.plane import Plane
 from catpose.refine import (
     ICP_PASSES,
     refine_with_icp,
+    stand_on,
     support_plane,
     turned,
     upright,
@@ -175,3 +177,89 @@ def test_estimate_points_refuses_an_up_that_is_not_a_3_vector():
     observed = torch.rand(200, 3, dtype=torch.float64)
     with pytest.raises(InputError, match=r"up must be a \(3,\) tensor"):
         estimator.estimate_points(observed, None, "mug", up=torch.ones(2))
+
+
+def _box(extents) -> TriangleMesh:
+    """A box of ``extents``' proportions in the normalised object frame (unit diagonal)."""
+    box = trimesh.creation.box(extents=np.asarray(extents) / np.linalg.norm(extents))
+    return TriangleMesh(torch.tensor(box.vertices), torch.tensor(box.faces))
+
+
+@pytest.fixture(scope="module")
+def standing_box(observe):
+    """A 10 x 16 x 8 cm box standing on a table, seen from 30 deg above and turned by 20
+    deg about its up axis: its pose, the table's plane and the ray-cast observation."""
+    extents = np.array([0.10, 0.16, 0.08])
+    view = _rotation(30, [1, 0, 0])
+    rotation = view @ UPRIGHT @ turned(Similarity.identity((), torch.float64), 20.0).rotation
+    truth = Similarity(torch.tensor(float(np.linalg.norm(extents)), dtype=torch.float64),
+                       rotation, torch.tensor([0.01, 0.02, 0.6], dtype=torch.float64))  # fmt: skip
+    normal = rotation[:, 1]
+    bottom = truth.translation - 0.08 * normal  # half the height below the centre
+    plane = Plane(normal, float(-(normal @ bottom)))
+    return extents, truth, plane, observe(_box(extents), truth)
+
+
+def test_a_box_is_stood_on_the_plane_as_tall_as_the_observed_top(standing_box):
+    """The start: the true rotation, 0.8 of the scale, 3 cm above and 1 cm beside the true
+    centre, a box 1.3x too tall for its width. Stood: as tall as the true box (its top
+    face is in view), its bottom on the table, its footprint (size and place across the
+    normal) and rotation the start's, its mesh back in the normalised frame."""
+    extents, truth, plane, observed = standing_box
+    normal, side = truth.rotation[:, 1], truth.rotation[:, 0]
+    start_mesh = _box(extents * [1.0, 1.3, 1.0])
+    start = Similarity(0.8 * truth.scale, truth.rotation,
+                       truth.translation + 0.03 * normal + 0.01 * side)  # fmt: skip
+    pose, mesh = stand_on(start, start_mesh, plane, observed)
+
+    def posed_box(pose, mesh):  # per object axis: metric extent; the box's camera-frame centre
+        v = mesh.vertices.double()
+        low, high = v.amin(0), v.amax(0)
+        return float(pose.scale) * (high - low), pose.apply(((low + high) / 2)[None])[0]
+
+    size, centre = posed_box(pose, mesh)
+    start_size, start_centre = posed_box(start, start_mesh)
+    heights = plane.distances(pose.apply(mesh.vertices.double()))
+    assert float(heights.min()) == pytest.approx(0.0, abs=1e-9)
+    assert float(heights.max()) == pytest.approx(0.16, abs=1e-9)
+    assert float(size[1]) == pytest.approx(0.16, abs=1e-9)
+    assert torch.allclose(size[[0, 2]], start_size[[0, 2]], atol=1e-12)
+    across = torch.eye(3, dtype=torch.float64) - torch.outer(normal, normal)
+    assert torch.allclose(across @ centre, across @ start_centre, atol=1e-12)
+    assert torch.allclose(pose.rotation, start.rotation, atol=1e-12)
+    v = mesh.vertices.double()
+    assert float((v.amax(0) - v.amin(0)).norm()) == pytest.approx(1.0, abs=1e-12)
+    assert torch.allclose(v.amax(0) + v.amin(0), torch.zeros(3, dtype=torch.float64), atol=1e-12)
+    assert torch.equal(mesh.faces, start_mesh.faces)
+
+
+def test_a_stand_beyond_its_bounds_or_below_the_table_leaves_the_start(standing_box):
+    """A box a quarter of the observed height (a stretch of 4) or a table above every
+    observed point: the plane or the mask is not to be trusted, the start is returned."""
+    extents, truth, plane, observed = standing_box
+    mesh = _box(extents)
+    small = Similarity(0.25 * truth.scale, truth.rotation, truth.translation)
+    assert stand_on(small, mesh, plane, observed) == (small, mesh)
+    lifted = Plane(plane.normal, plane.offset - 0.5)  # 50 cm above the table
+    assert stand_on(truth, mesh, lifted, observed) == (truth, mesh)
+
+
+def test_stand_on_refuses_bad_points_and_quantiles(standing_box):
+    extents, truth, plane, observed = standing_box
+    with pytest.raises(InputError, match=r"observed must be \(N, 3\)"):
+        stand_on(truth, _box(extents), plane, observed[:, :2])
+    with pytest.raises(InputError, match="quantile"):
+        stand_on(truth, _box(extents), plane, observed, quantile=1.5)
+
+
+def test_estimate_points_refuses_a_plane_that_is_not_one_or_comes_with_an_up():
+    from catpose.pipeline import PoseEstimator
+
+    estimator = PoseEstimator.__new__(PoseEstimator)  # the checks run before any network
+    estimator.refine, estimator.config = "none", None
+    observed = torch.rand(200, 3, dtype=torch.float64)
+    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    with pytest.raises(InputError, match="plane must be a catpose.geometry.Plane"):
+        estimator.estimate_points(observed, None, "mug", plane=(up, 0.5))
+    with pytest.raises(InputError, match="not both"):
+        estimator.estimate_points(observed, None, "mug", up=up, plane=Plane(up, 0.5))

@@ -111,10 +111,11 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         bop_models: BOP layout: the ``models`` folder (``obj_NNNNNN.ply`` in mm), needed
             for ground truth: poses are re-expressed for the normalised object frame
             (bounding-box centre, unit diagonal).
-        support: Items carry ``up``: the ``(3,)`` float64 camera-frame normal of the
-            frame's supporting plane (:func:`catpose.refine.support_plane`, fitted once
-            per frame outside the instance masks; outside this instance's mask for BOP),
-            or None when none is found; and ``up_seconds``: the seconds this item spent
+        support: Items carry ``plane``: the frame's supporting plane
+            (:class:`catpose.geometry.Plane`, camera frame; :func:`catpose.refine.support_plane`,
+            fitted once per frame outside the instance masks; outside this instance's
+            mask for BOP), or None when none is found; ``up``: its ``(3,)`` float64
+            normal (or None); and ``up_seconds``: the seconds this item spent
             fitting it (0.0 when an earlier item of the frame did), so that a timing
             charges each frame's fit once.
         pixels: Items carry ``pixels``: the full-resolution depth and instance mask
@@ -162,7 +163,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         self.ground_truth, self.seed = bool(ground_truth), int(seed)
         self.coarse_points = int(coarse_points)
         self.support, self.pixels = bool(support), bool(pixels)
-        self._planes: dict[tuple[Path, str], torch.Tensor | None] = {}
+        self._planes: dict[tuple[Path, str], object] = {}  # Plane or None
         self.skipped = 0
         self._coarse_cache: dict[str, torch.Tensor] = {}
         self._truth_meshes: dict[str, object] = {}
@@ -436,7 +437,8 @@ class ObjectCropDataset(torch.utils.data.Dataset):
         if self.support:
             start = time.perf_counter()
             fitted = self._plane_key(item) not in self._planes
-            extra["up"] = self._up(item, depth, mask)
+            extra["plane"] = self._plane(item, depth, mask)
+            extra["up"] = None if extra["plane"] is None else extra["plane"].normal
             extra["up_seconds"] = time.perf_counter() - start if fitted else 0.0
         if self.pixels:
             from catpose.refine.pixels import pixel_observation
@@ -465,8 +467,8 @@ class ObjectCropDataset(torch.utils.data.Dataset):
             item.name if item.images is None else f"{item.name}#{item.instance_id}",
         )
 
-    def _up(self, item: _Instance, depth: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | None:
-        """The frame's supporting-plane normal (cached per frame; BOP: per instance)."""
+    def _plane(self, item: _Instance, depth: torch.Tensor, mask: torch.Tensor):
+        """The frame's supporting plane (cached per frame; BOP: per instance), or None."""
         from catpose.refine.support import support_plane
 
         key = self._plane_key(item)
@@ -477,7 +479,7 @@ class ObjectCropDataset(torch.utils.data.Dataset):
                     read_nocs_mask(item.folder / f"{item.name}_mask.png") != _BACKGROUND
                 )
             plane = support_plane(depth, objects, item.intrinsics)
-            self._planes[key] = None if plane is None else plane.normal
+            self._planes[key] = plane
         return self._planes[key]
 
     def _coarse(self, key: str, rng: np.random.Generator) -> torch.Tensor | None:

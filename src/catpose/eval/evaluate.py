@@ -234,7 +234,7 @@ def _estimated(name, items, estimator, pool, support: bool):
         tasks = [
             {"observed": p.item["points"].double(), "intrinsics": p.item["intrinsics"],
              "category": p.item["category"], "seed": p.index, "template_mesh": p.base,
-             "deform": name != "ours-nodef", "up": p.item.get("up") if support else None,
+             "deform": name != "ours-nodef", "plane": p.item.get("plane") if support else None,
              "pixels": p.item.get("pixels")}
             for p in items
         ]  # fmt: skip

@@ -65,7 +65,14 @@ from catpose.refine.render_compare import (
     silhouette_overlap,
     stretched_shape,
 )
-from catpose.refine.support import SUPPORT_THRESHOLD, support_plane, upright
+from catpose.refine.support import (
+    STAND_STRETCH,
+    SUPPORT_THRESHOLD,
+    TOP_QUANTILE,
+    stand_on,
+    support_plane,
+    upright,
+)
 from catpose.refine.visibility import visible_points
 
 __all__ = [
@@ -92,8 +99,10 @@ __all__ = [
     "SHAPE_PRIOR",
     "STRETCH",
     "STRETCH_MODES",
+    "STAND_STRETCH",
     "SUPPORT_THRESHOLD",
     "Selection",
+    "TOP_QUANTILE",
     "TURNS",
     "UPRIGHT_TURNS",
     "WindowObservation",
@@ -109,6 +118,7 @@ __all__ = [
     "select_hypothesis",
     "select_part_hypothesis",
     "silhouette_overlap",
+    "stand_on",
     "stretched_shape",
     "support_plane",
     "touches_image_border",

@@ -17,10 +17,18 @@ from __future__ import annotations
 import torch
 
 from catpose.errors import DegenerateInputError, InputError
-from catpose.geometry import Intrinsics, Similarity, axis_angle_to_matrix, backproject
+from catpose.geometry import Intrinsics, Similarity, TriangleMesh, axis_angle_to_matrix, backproject
 from catpose.geometry.plane import Plane, fit_plane
+from catpose.refine.render_compare import stretched_shape
 
-__all__ = ["SUPPORT_THRESHOLD", "support_plane", "upright"]
+__all__ = [
+    "SUPPORT_THRESHOLD",
+    "TOP_QUANTILE",
+    "STAND_STRETCH",
+    "stand_on",
+    "support_plane",
+    "upright",
+]
 
 SUPPORT_THRESHOLD = 0.01
 """Inlier distance of the plane fit in metres (structured-light noise at 1.5 m is a few
@@ -92,3 +100,70 @@ def upright(pose: Similarity, up: torch.Tensor) -> Similarity:
         axis = pose.rotation[:, 0]  # upside down: half a turn about the object's x axis
     turn = axis_angle_to_matrix(axis / axis.norm() * torch.atan2(sine, cosine))
     return Similarity(pose.scale, turn @ pose.rotation, pose.translation)
+
+
+TOP_QUANTILE = 0.99
+"""The quantile of the observed points' heights above the plane taken as the object's
+top (a few flying pixels at the top contour left out). Chosen on the two development sets
+with the demo model (Ours IoU50 on the tabletop-spec set's 93 instances at 0.95 / 0.98 /
+0.99 / 0.995 / 1.0: 64.4 / 65.1 / 67.0 / 66.6 / 63.9; on the demo-spec set's 139 at 0.98
+/ 0.99 / 0.995 / 1.0: 74.6 / 74.3 / 74.6 / 74.6; 60.7 and 68.2 without standing)."""
+
+STAND_STRETCH = (0.5, 2.0)
+"""Least and most stretch :func:`stand_on` applies to the box's height: beyond them the
+plane or the mask is taken to be wrong and the height left as it is."""
+
+
+def stand_on(
+    pose: Similarity,
+    mesh: TriangleMesh,
+    plane: Plane,
+    observed: torch.Tensor,
+    quantile: float = TOP_QUANTILE,
+) -> tuple[Similarity, TriangleMesh]:
+    """An upright pose's box stood on the supporting plane, as tall as what is seen of it.
+
+    An object standing on a table reaches from the table to its top, and seen from above
+    (the upright prior's cameras) its top is in view: the observed points' height above
+    the plane (their ``quantile``) is the object's height. The mesh is stretched along
+    its own +y (the plane's normal: ``pose`` must be :func:`upright`) until the posed box
+    is that tall (:func:`~catpose.refine.stretched_shape`: back in the normalised object
+    frame, the pose's scale taking the new diagonal) and the box moved along the normal
+    until its bottom lies on the plane; the box's footprint (its extent and position
+    across the normal) and the rotation stay as they were.
+
+    Args:
+        pose: The upright object-to-camera similarity.
+        mesh: The object-frame mesh (its vertices' bounding box is the object's box).
+        plane: The supporting plane, its normal the object's +y in the camera frame.
+        observed: ``(N, 3)`` camera-frame points of the object.
+        quantile: The quantile of their heights taken as the top.
+
+    Returns:
+        ``(pose, mesh)``: the new pose (float64, same rotation) and the stretched mesh
+        (same faces, normalised object frame); the inputs unchanged when the top is not above the plane or the
+        stretch would leave :data:`STAND_STRETCH`.
+
+    Raises:
+        InputError: ``observed`` is not ``(N, 3)`` with ``N >= 1``, or ``quantile`` is not
+            in ``[0, 1]``.
+    """
+    if observed.ndim != 2 or observed.shape[1] != 3 or observed.shape[0] == 0:
+        raise InputError(f"observed must be (N, 3) with N >= 1, got {tuple(observed.shape)}")
+    if not 0.0 <= quantile <= 1.0:
+        raise InputError(f"quantile must be in [0, 1], got {quantile}")
+    pose, normal = pose.to(torch.float64), plane.normal.double()
+    top = float(torch.quantile(plane.distances(observed.double()), quantile))
+    vertices = mesh.vertices.double()
+    low, high = vertices.amin(0), vertices.amax(0)
+    height = float(pose.scale) * float(high[1] - low[1])
+    if top <= 0.0 or height <= 0.0:
+        return pose, mesh
+    stretch = top / height
+    if not STAND_STRETCH[0] <= stretch <= STAND_STRETCH[1]:
+        return pose, mesh
+    centre = pose.translation + pose.scale * (pose.rotation @ ((low + high) / 2))
+    footprint = centre - float(plane.distances(centre[None])[0]) * normal
+    factors = torch.tensor([1.0, stretch, 1.0], dtype=torch.float64)
+    placed, shape = stretched_shape(pose, mesh, factors)
+    return Similarity(placed.scale, placed.rotation, footprint + (top / 2) * normal), shape

@@ -1,0 +1,51 @@
+"""An estimate given the supporting plane: Ours (``refine="none"``) and Ours+ICP start
+from the upright box stood on it, the other refinements from the upright box alone. The
+oracle: the observed points' heights above the plane, computed here with NumPy."""
+
+import numpy as np
+import pytest
+import torch
+
+from catpose.geometry.plane import Plane
+from catpose.pipeline import STAND_REFINEMENTS, PoseEstimator
+from catpose.refine import TOP_QUANTILE
+
+
+def _plane_under(points: np.ndarray, normal: np.ndarray, top: float) -> Plane:
+    """The plane of ``normal`` under which the points' ``TOP_QUANTILE`` lies ``top`` high."""
+    offset = top - float(np.quantile(points @ normal, TOP_QUANTILE))
+    return Plane(torch.tensor(normal), offset)
+
+
+def test_ours_stands_the_upright_box_on_the_plane_and_select_does_not(stage_and_crops):
+    """For a few training crops and a made-up table (tilted towards the camera, the
+    points' top 1.3x as high as the upright box): ``none``'s box is as tall as the points'
+    top above the plane, its bottom on it, its rotation and its footprint's size the
+    upright estimate's (``up`` alone); ``select`` with the plane gives what it gives
+    with its normal as ``up``."""
+    stage, train = stage_and_crops
+    assert STAND_REFINEMENTS == ("none", "icp")
+    none = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "none")
+    select = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "select")
+    normal = np.array([0.0, -np.cos(0.6), -np.sin(0.6)])
+    up = torch.tensor(normal)
+    for index in range(4):
+        item = train[index]
+        args = (item["points"].double(), item["intrinsics"], item["category"])
+        upright = none.estimate_points(*args, seed=index, up=up)
+        height = float(upright.size[1])  # the upright box's height along the normal
+        plane = _plane_under(item["points"].double().numpy(), normal, 1.3 * height)
+        result = none.estimate_points(*args, seed=index, plane=plane)
+        posed = result.similarity.apply(result.mesh.vertices.double()).numpy()
+        heights = posed @ normal + plane.offset
+        assert heights.min() == pytest.approx(0.0, abs=1e-6)
+        assert heights.max() == pytest.approx(1.3 * height, rel=1e-6)
+        np.testing.assert_allclose(
+            result.similarity.rotation, upright.similarity.rotation, atol=1e-9
+        )
+        np.testing.assert_allclose(result.size[[0, 2]], upright.size[[0, 2]], rtol=1e-6)
+        np.testing.assert_allclose(result.size[1], 1.3 * height, rtol=1e-6)
+        with_plane = select.estimate_points(*args, seed=index, plane=plane)
+        with_up = select.estimate_points(*args, seed=index, up=up)
+        assert torch.equal(with_plane.similarity.matrix(), with_up.similarity.matrix())
+        assert torch.equal(with_plane.mesh.vertices, with_up.mesh.vertices)
