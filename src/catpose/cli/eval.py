@@ -80,8 +80,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-support", action="store_true",
         help="do not find each frame's supporting plane (by default the learned methods turn "
-        "the network's pose upright on it and refine only about its normal; the ICP baseline "
-        "never uses it)",
+        "the network's pose upright on it and refine only about its normal, and ours and "
+        "ours+icp stand the box on it as tall as the observed top; the ICP baseline never "
+        "uses it)",
     )  # fmt: skip
     parser.add_argument(
         "--whole-masks", action="store_true",
