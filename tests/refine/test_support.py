@@ -238,10 +238,12 @@ def test_a_stand_beyond_its_bounds_or_below_the_table_leaves_the_start(standing_
     observed point: the plane or the mask is not to be trusted, the start is returned."""
     extents, truth, plane, observed = standing_box
     mesh = _box(extents)
-    small = Similarity(0.25 * truth.scale, truth.rotation, truth.translation)
-    assert stand_on(small, mesh, plane, observed) == (small, mesh)
+    small = Similarity(0.25 * truth.scale, truth.rotation.float(), truth.translation.float())
+    pose, same = stand_on(small, mesh, plane, observed)
+    assert pose is small and same is mesh
     lifted = Plane(plane.normal, plane.offset - 0.5)  # 50 cm above the table
-    assert stand_on(truth, mesh, lifted, observed) == (truth, mesh)
+    pose, same = stand_on(truth, mesh, lifted, observed)
+    assert pose is truth and same is mesh
 
 
 def test_stand_on_refuses_bad_points_and_quantiles(standing_box):

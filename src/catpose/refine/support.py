@@ -141,8 +141,8 @@ def stand_on(
 
     Returns:
         ``(pose, mesh)``: the new pose (float64, same rotation) and the stretched mesh
-        (same faces, normalised object frame); the inputs unchanged when the top is not above the plane or the
-        stretch would leave :data:`STAND_STRETCH`.
+        (same faces, normalised object frame); the inputs themselves when the top is not
+        above the plane or the stretch would leave :data:`STAND_STRETCH`.
 
     Raises:
         InputError: ``observed`` is not ``(N, 3)`` with ``N >= 1``, or ``quantile`` is not
@@ -152,18 +152,18 @@ def stand_on(
         raise InputError(f"observed must be (N, 3) with N >= 1, got {tuple(observed.shape)}")
     if not 0.0 <= quantile <= 1.0:
         raise InputError(f"quantile must be in [0, 1], got {quantile}")
-    pose, normal = pose.to(torch.float64), plane.normal.double()
+    start, normal = pose.to(torch.float64), plane.normal.double()
     top = float(torch.quantile(plane.distances(observed.double()), quantile))
     vertices = mesh.vertices.double()
     low, high = vertices.amin(0), vertices.amax(0)
-    height = float(pose.scale) * float(high[1] - low[1])
+    height = float(start.scale) * float(high[1] - low[1])
     if top <= 0.0 or height <= 0.0:
         return pose, mesh
     stretch = top / height
     if not STAND_STRETCH[0] <= stretch <= STAND_STRETCH[1]:
         return pose, mesh
-    centre = pose.translation + pose.scale * (pose.rotation @ ((low + high) / 2))
+    centre = start.translation + start.scale * (start.rotation @ ((low + high) / 2))
     footprint = centre - float(plane.distances(centre[None])[0]) * normal
     factors = torch.tensor([1.0, stretch, 1.0], dtype=torch.float64)
-    placed, shape = stretched_shape(pose, mesh, factors)
+    placed, shape = stretched_shape(start, mesh, factors)
     return Similarity(placed.scale, placed.rotation, footprint + (top / 2) * normal), shape
