@@ -233,6 +233,33 @@ def test_a_box_is_stood_on_the_plane_as_tall_as_the_observed_top(standing_box):
     assert torch.equal(mesh.faces, start_mesh.faces)
 
 
+def test_a_mask_bled_onto_a_wall_behind_does_not_raise_the_top(standing_box):
+    """The observation plus 10 % of its count of points on a wall 30 cm behind the box,
+    up to 60 cm above the table (a mask that bleeds at the top contour): the stood box is
+    still as tall as the true box, where the points' plain 99th percentile is the wall's."""
+    extents, truth, plane, observed = standing_box
+    normal = truth.rotation[:, 1]
+    away = truth.translation / truth.translation.norm()  # from the camera, past the box
+    away = away - (away @ normal) * normal
+    away = away / away.norm()
+    rng = np.random.default_rng(0)
+    count = observed.shape[0] // 10
+    heights = torch.tensor(rng.uniform(0.2, 0.6, count))
+    sideways = torch.tensor(rng.uniform(-0.1, 0.1, count))
+    bottom = truth.translation - 0.08 * normal
+    wall = (
+        (bottom + 0.3 * away)[None]
+        + heights[:, None] * normal
+        + sideways[:, None] * (torch.linalg.cross(normal, away))
+    )
+    bled = torch.cat([observed, wall])
+    assert float(torch.quantile(plane.distances(bled), 0.99)) > 0.3  # the wall's, unfiltered
+    pose, mesh = stand_on(truth, _box(extents * [1.0, 1.3, 1.0]), plane, bled)
+    heights = plane.distances(pose.apply(mesh.vertices.double()))
+    assert float(heights.max()) == pytest.approx(0.16, abs=1e-9)
+    assert float(heights.min()) == pytest.approx(0.0, abs=1e-9)
+
+
 def test_a_stand_beyond_its_bounds_or_below_the_table_leaves_the_start(standing_box):
     """A box a quarter of the observed height (a stretch of 4) or a table above every
     observed point: the plane or the mask is not to be trusted, the start is returned."""

@@ -8,21 +8,31 @@ import torch
 
 from catpose.geometry.plane import Plane
 from catpose.pipeline import STAND_REFINEMENTS, PoseEstimator
-from catpose.refine import TOP_QUANTILE
+from catpose.refine import FOOTPRINT_MARGIN, TOP_QUANTILE
 
 
-def _plane_under(points: np.ndarray, normal: np.ndarray, top: float) -> Plane:
-    """The plane of ``normal`` under which the points' ``TOP_QUANTILE`` lies ``top`` high."""
-    offset = top - float(np.quantile(points @ normal, TOP_QUANTILE))
+def _plane_under(points: np.ndarray, normal: np.ndarray, top: float, upright) -> Plane:
+    """The plane of ``normal`` under which the ``TOP_QUANTILE`` of the points over the
+    ``upright`` estimate's footprint (within ``FOOTPRINT_MARGIN`` times its half-diagonal
+    of the box's centre, across the normal) lies ``top`` high."""
+    vertices = upright.mesh.vertices.double().numpy()
+    middle = (vertices.min(0) + vertices.max(0)) / 2
+    centre = upright.similarity.apply(torch.tensor(middle)[None])[0].numpy()
+    offsets = points - centre
+    across = offsets - np.outer(offsets @ normal, normal)
+    size = upright.size.double().numpy()
+    near = np.linalg.norm(across, axis=1) <= FOOTPRINT_MARGIN * 0.5 * np.hypot(size[0], size[2])
+    assert near.any()
+    offset = top - float(np.quantile(points[near] @ normal, TOP_QUANTILE))
     return Plane(torch.tensor(normal), offset)
 
 
 def test_ours_stands_the_upright_box_on_the_plane_and_select_does_not(stage_and_crops):
     """For a few training crops and a made-up table (tilted towards the camera, the
-    points' top 1.3x as high as the upright box): ``none``'s box is as tall as the points'
-    top above the plane, its bottom on it, its rotation and its footprint's size the
-    upright estimate's (``up`` alone); ``select`` with the plane gives what it gives
-    with its normal as ``up``."""
+    points' top over the box's footprint 1.3x as high as the upright box): ``none``'s box
+    is as tall as that top above the plane, its bottom on it, its rotation and its
+    footprint's size the upright estimate's (``up`` alone); ``select`` with the plane
+    gives what it gives with its normal as ``up``."""
     stage, train = stage_and_crops
     assert STAND_REFINEMENTS == ("none", "icp")
     none = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "none")
@@ -34,7 +44,7 @@ def test_ours_stands_the_upright_box_on_the_plane_and_select_does_not(stage_and_
         args = (item["points"].double(), item["intrinsics"], item["category"])
         upright = none.estimate_points(*args, seed=index, up=up)
         height = float(upright.size[1])  # the upright box's height along the normal
-        plane = _plane_under(item["points"].double().numpy(), normal, 1.3 * height)
+        plane = _plane_under(item["points"].double().numpy(), normal, 1.3 * height, upright)
         result = none.estimate_points(*args, seed=index, plane=plane)
         posed = result.similarity.apply(result.mesh.vertices.double()).numpy()
         heights = posed @ normal + plane.offset

@@ -66,6 +66,7 @@ from catpose.refine.render_compare import (
     stretched_shape,
 )
 from catpose.refine.support import (
+    FOOTPRINT_MARGIN,
     STAND_STRETCH,
     SUPPORT_THRESHOLD,
     TOP_QUANTILE,
@@ -79,6 +80,7 @@ __all__ = [
     "BOXED_PARTS",
     "Consistency",
     "DEFAULT_TOLERANCE",
+    "FOOTPRINT_MARGIN",
     "HANDLE_CATEGORIES",
     "Handle",
     "Hypothesis",

@@ -25,6 +25,7 @@ __all__ = [
     "SUPPORT_THRESHOLD",
     "TOP_QUANTILE",
     "STAND_STRETCH",
+    "FOOTPRINT_MARGIN",
     "stand_on",
     "support_plane",
     "upright",
@@ -109,6 +110,13 @@ with the demo model (Ours IoU50 on the tabletop-spec set's 93 instances at 0.95 
 0.99 / 0.995 / 1.0: 64.4 / 65.1 / 67.0 / 66.6 / 63.9; on the demo-spec set's 139 at 0.98
 / 0.99 / 0.995 / 1.0: 74.6 / 74.3 / 74.6 / 74.6; 60.7 and 68.2 without standing)."""
 
+FOOTPRINT_MARGIN = 1.5
+"""Of the observed points, :func:`stand_on` takes the top of those within this many times
+the box's footprint half-diagonal of its centre across the normal (the others, e.g. of a
+mask that bleeds onto a wall behind the object, are not the object). On the two
+development sets (93 / 139 instances) 1.25, 1.5 and 2.0 gave the metrics of no limit to
+the first decimal (the synthetic masks do not bleed)."""
+
 STAND_STRETCH = (0.5, 2.0)
 """Least and most stretch :func:`stand_on` applies to the box's height: beyond them the
 plane or the mask is taken to be wrong and the height left as it is."""
@@ -125,7 +133,8 @@ def stand_on(
 
     An object standing on a table reaches from the table to its top, and seen from above
     (the upright prior's cameras) its top is in view: the observed points' height above
-    the plane (their ``quantile``) is the object's height. The mesh is stretched along
+    the plane (the ``quantile`` of those over the box's footprint, widened by
+    :data:`FOOTPRINT_MARGIN`) is the object's height. The mesh is stretched along
     its own +y (the plane's normal: ``pose`` must be :func:`upright`) until the posed box
     is that tall (:func:`~catpose.refine.stretched_shape`: back in the normalised object
     frame, the pose's scale taking the new diagonal) and the box moved along the normal
@@ -142,7 +151,8 @@ def stand_on(
     Returns:
         ``(pose, mesh)``: the new pose (float64, same rotation) and the stretched mesh
         (same faces, normalised object frame); the inputs themselves when the top is not
-        above the plane or the stretch would leave :data:`STAND_STRETCH`.
+        above the plane, no point lies over the footprint, or the stretch would leave
+        :data:`STAND_STRETCH`.
 
     Raises:
         InputError: ``observed`` is not ``(N, 3)`` with ``N >= 1``, or ``quantile`` is not
@@ -153,16 +163,25 @@ def stand_on(
     if not 0.0 <= quantile <= 1.0:
         raise InputError(f"quantile must be in [0, 1], got {quantile}")
     start, normal = pose.to(torch.float64), plane.normal.double()
-    top = float(torch.quantile(plane.distances(observed.double()), quantile))
     vertices = mesh.vertices.double()
     low, high = vertices.amin(0), vertices.amax(0)
+    centre = start.translation + start.scale * (start.rotation @ ((low + high) / 2))
+    # only the points over the box's footprint (widened) count: a mask that bleeds onto
+    # what stands behind the object must not raise its top
+    offsets = observed.double() - centre
+    across = offsets - (offsets @ normal)[:, None] * normal
+    extent = float(start.scale) * (high - low)
+    radius = 0.5 * float(torch.hypot(extent[0], extent[2]))  # the footprint's half-diagonal
+    near = across.norm(dim=1) <= FOOTPRINT_MARGIN * radius
+    if not bool(near.any()):
+        return pose, mesh
+    top = float(torch.quantile(plane.distances(observed.double()[near]), quantile))
     height = float(start.scale) * float(high[1] - low[1])
     if top <= 0.0 or height <= 0.0:
         return pose, mesh
     stretch = top / height
     if not STAND_STRETCH[0] <= stretch <= STAND_STRETCH[1]:
         return pose, mesh
-    centre = start.translation + start.scale * (start.rotation @ ((low + high) / 2))
     footprint = centre - float(plane.distances(centre[None])[0]) * normal
     factors = torch.tensor([1.0, stretch, 1.0], dtype=torch.float64)
     placed, shape = stretched_shape(start, mesh, factors)
