@@ -1,4 +1,4 @@
-"""The supporting plane as an up-direction prior.
+"""The supporting plane as an up-direction prior and as the objects' floor.
 
 Objects of the NOCS categories stand upright on a table: their +y axis is the table's
 normal. The table fills most of a tabletop depth image around the objects, so its plane
@@ -10,6 +10,11 @@ it upright, rotating only about the normal (:func:`catpose.refine.refine_with_ic
 upright alone lifts the share within 5 deg / 5 cm from 65 to 93 % for bottles, 66 to 91 %
 for bowls, 30 to 57 % for cameras and 4 to 29 % for laptops (a laptop's lid and base are
 alike slabs: the network often swaps them).
+
+The objects also stand *on* the table, and their tops are in view from above: the
+observed top's height above the plane is an object's height, so :func:`stand_on` stretches
+an upright box to it and sets its bottom on the plane (Ours and Ours+ICP; measured in
+:data:`catpose.pipeline.STAND_REFINEMENTS`).
 """
 
 from __future__ import annotations
