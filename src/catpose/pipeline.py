@@ -718,15 +718,6 @@ class PoseEstimator:
             observed, intrinsics, category, seed, pixels=pixels, plane=plane
         )
 
-    def up_direction(
-        self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
-    ) -> torch.Tensor | None:
-        """The ``(3,)`` camera-frame normal of the plane the objects stand on, found in
-        ``depth`` outside the ``objects`` mask, or None (``support`` off or no plane in
-        view)."""
-        plane = self.supporting_plane(depth, objects, intrinsics, seed)
-        return None if plane is None else plane.normal
-
     def supporting_plane(
         self, depth: torch.Tensor, objects: torch.Tensor, intrinsics: Intrinsics, seed: int = 0
     ) -> Plane | None:

@@ -173,14 +173,15 @@ def stand_on(
     centre = start.translation + start.scale * (start.rotation @ ((low + high) / 2))
     # only the points over the box's footprint (widened) count: a mask that bleeds onto
     # what stands behind the object must not raise its top
-    offsets = observed.double() - centre
+    points = observed.double()
+    offsets = points - centre
     across = offsets - (offsets @ normal)[:, None] * normal
     extent = float(start.scale) * (high - low)
     radius = 0.5 * float(torch.hypot(extent[0], extent[2]))  # the footprint's half-diagonal
     near = across.norm(dim=1) <= FOOTPRINT_MARGIN * radius
     if not bool(near.any()):
         return pose, mesh
-    top = float(torch.quantile(plane.distances(observed.double()[near]), quantile))
+    top = float(torch.quantile(plane.distances(points[near]), quantile))
     height = float(start.scale) * float(high[1] - low[1])
     if top <= 0.0 or height <= 0.0:
         return pose, mesh
