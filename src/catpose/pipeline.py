@@ -25,6 +25,10 @@ from catpose.refine import (
     BOXED_PARTS,
     HANDLE_CATEGORIES,
     ICP_PASSES,
+    LATTICE,
+    LATTICE_ITERATIONS,
+    LATTICE_PRIOR,
+    LATTICE_STEP,
     NETWORK_SCALE,
     PART_STARTS,
     PART_STEP,
@@ -293,6 +297,9 @@ class PoseEstimator:
             :data:`catpose.refine.PART_STARTS` (the laptop) selection also starts from
             the part moved by those motions (:func:`catpose.refine.select_part_hypothesis`)
             and the fit from the kept one.
+        lattice: With ``refine="rc"``, also fit a free-form deformation of the mesh (a
+            Bernstein lattice's control offsets, :data:`catpose.refine.LATTICE`,
+            :mod:`catpose.refine.lattice`): the reported mesh is the deformed one.
 
     Raises:
         ConfigError: an unknown ``refine``, a ``score_tolerance`` that is not positive.
@@ -309,6 +316,7 @@ class PoseEstimator:
         score_tolerance: float = SCORE_TOLERANCE,
         stretch: bool = True,
         parts: bool = True,
+        lattice: bool = True,
     ):
         if refine not in REFINEMENTS:
             raise ConfigError(f"refine must be one of {', '.join(REFINEMENTS)}, got {refine!r}")
@@ -318,7 +326,7 @@ class PoseEstimator:
         self.deform_net = deform_net.eval()
         self.registration_net = registration_net.eval()
         self.config, self.refine, self.support = config, refine, bool(support)
-        self.stretch, self.parts = bool(stretch), bool(parts)
+        self.stretch, self.parts, self.lattice = bool(stretch), bool(parts), bool(lattice)
         self.renderer_name = renderer or config.register.render.renderer
         self._crops: dict[Intrinsics, object] = {}
 
@@ -338,6 +346,7 @@ class PoseEstimator:
         score_tolerance: float = SCORE_TOLERANCE,
         stretch: bool = True,
         parts: bool = True,
+        lattice: bool = True,
     ) -> PoseEstimator:
         """Load ``RUN/register/best.ckpt`` (or a checkpoint file given directly)."""
         from catpose.train.checkpoints import load_checkpoint
@@ -373,6 +382,7 @@ class PoseEstimator:
             score_tolerance,
             stretch,
             parts,
+            lattice,
         )
 
     def _crop_renderer(self, intrinsics: Intrinsics):
@@ -490,6 +500,41 @@ class PoseEstimator:
                 part.parameter_value(refinement.part, refinement.stretch),
             )
         return _Polished(refined, seen, polished, shape, refinement.overlap, fitted_part)
+
+    def _bend(
+        self,
+        similarity: Similarity,
+        mesh: TriangleMesh,
+        observed: torch.Tensor,
+        intrinsics: Intrinsics,
+        pixels: PixelObservation,
+        degree: int,
+        seed: int,
+    ) -> tuple[Similarity, TriangleMesh, torch.Tensor, float | None]:
+        """Render-and-compare's last fit: the mesh bent by a Bernstein lattice of
+        ``degree`` (:data:`catpose.refine.LATTICE`) with the pose held, and the result
+        back in the normalised frame. Returns ``(similarity, mesh, visible, overlap)``;
+        the render's objective of the kept step is never above the unbent mesh's."""
+        with torch.enable_grad():
+            fit = render_and_compare(
+                similarity,
+                mesh,
+                observed,
+                self._crop_renderer(intrinsics),
+                seed=seed,
+                pixels=pixels,
+                rotation_lr=0.0,
+                translation_lr=0.0,
+                scale_lr=0.0,
+                lattice=degree,
+                lattice_lr=LATTICE_STEP,
+                lattice_prior=LATTICE_PRIOR,
+                iterations=LATTICE_ITERATIONS,
+            )
+        bent = TriangleMesh(mesh.vertices.double() + fit.offsets, mesh.faces)
+        similarity, bent = stretched_shape(similarity, bent, torch.ones(3, dtype=torch.float64))
+        visible = self.visible_points(similarity, bent, observed.double(), intrinsics)
+        return similarity, bent, visible, fit.overlap
 
     @torch.no_grad()
     def estimate_points(
@@ -673,6 +718,12 @@ class PoseEstimator:
                         mesh = polished.mesh
                         overlap, fitted_part = polished.overlap, polished.fitted_part
                 final_score = best_final  # None with one start: computed below
+                degree = LATTICE.get(info.name, 0) if self.lattice else 0
+                if degree:
+                    similarity, mesh, visible, overlap = self._bend(
+                        similarity, mesh, observed, intrinsics, pixels, degree, seed
+                    )
+                    final_score = None  # the bent mesh's, computed below
         if self.refine == "none":
             visible = self.visible_points(similarity, mesh, observed.double(), intrinsics)
         if final_score is not None:  # the kept start's, computed in the competition

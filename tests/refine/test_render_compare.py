@@ -524,3 +524,59 @@ def test_refinement_from_a_part_start_fits_a_lid_out_of_reach_from_rest():
     before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), instance)
     assert _surface_chamfer(TriangleMesh(moved, mesh.faces), instance) < 0.2 * before
     assert fitted(part_start=0.5, iterations=1).part == 0.5
+
+
+def _bellied_can():
+    """The can template with a belly (its radius times ``1 + 0.3 sin(pi t)`` at height
+    fraction ``t``: a shape no stretch or lattice of the code makes exactly),
+    renormalised, at the true pose of :func:`_case`, observed by trimesh ray casting."""
+    from catpose.geometry import backproject
+    from catpose.refine import pixel_observation
+
+    mesh = template("can")
+    vertices = mesh.vertices.double()
+    t = (vertices[:, 1] - vertices[:, 1].min()) / (vertices[:, 1].max() - vertices[:, 1].min())
+    belly = 1 + 0.3 * torch.sin(torch.pi * t)
+    bellied = vertices * torch.stack((belly, torch.ones_like(belly), belly), 1)
+    truth_mesh = TriangleMesh(_normalised(bellied), mesh.faces)
+    truth, _, _ = _case(mesh)
+    depth, owner = _ray_cast_scene([(truth.apply(truth_mesh.vertices), mesh.faces)])
+    mask = owner == 0
+    observed, pixels = backproject(depth, INTRINSICS, mask), pixel_observation(depth, mask)
+    return mesh, truth, truth_mesh, observed, pixels
+
+
+def test_the_lattice_bends_the_mesh_toward_a_shape_no_stretch_reaches():
+    """Render-and-compare with the pose held (zero pose steps) and a lattice of degree 3,
+    from the unbellied template at the true pose of a bellied can: the bent mesh
+    (renormalised) is far closer to the true shape than the template is (Chamfer by
+    trimesh sampling and scipy: 0.53 of it on an AMD EPYC, 2026-12-22; below 0.65 is
+    asked, and 1 is what a fit that does not bend gets), the pose is exactly the
+    start's, the offsets are per vertex (``(M, 3)``), and the kept step's objective is
+    never above the start's."""
+    from catpose.refine import stretched_shape
+
+    mesh, truth, truth_mesh, observed, pixels = _bellied_can()
+    result = render_and_compare(truth, mesh, observed, _crops("mitsuba"), iterations=40,
+                                pixels=pixels, rotation_lr=0.0, translation_lr=0.0,
+                                scale_lr=0.0, lattice=3)  # fmt: skip
+    assert result.offsets is not None and result.offsets.shape == mesh.vertices.shape
+    assert result.stretch is None and result.part is None
+    np.testing.assert_array_equal(result.similarity.matrix().numpy(), truth.matrix().numpy())
+    assert min(result.losses) <= result.losses[0]
+    bent = TriangleMesh(mesh.vertices.double() + result.offsets, mesh.faces)
+    _, shape = stretched_shape(result.similarity, bent, torch.ones(3, dtype=torch.float64))
+    before = _surface_chamfer(TriangleMesh(mesh.vertices.double(), mesh.faces), truth_mesh)
+    after = _surface_chamfer(shape, truth_mesh)
+    assert after < 0.65 * before, (before, after)
+
+
+def test_a_lattice_degree_or_prior_out_of_range_is_named():
+    from catpose.errors import InputError
+
+    mesh = template("can")
+    truth, observed, _ = _case(mesh)
+    for options, match in (({"lattice": -1}, "lattice"), ({"lattice": 2.0}, "lattice"),
+                           ({"lattice": 2, "lattice_prior": -1.0}, "lattice_prior")):  # fmt: skip
+        with pytest.raises(InputError, match=match):
+            render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)

@@ -103,9 +103,10 @@ def test_rc_reports_the_mesh_stretched_along_its_axes_and_its_size(stage_and_cro
     make = lambda refine, **options: PoseEstimator(  # noqa: E731
         stage.deform_net, stage.net.eval(), stage.config, refine, **options
     )
-    # (without the movable parts, which move vertices of bottles and bowls otherwise)
+    # (without the movable parts and the lattice, which move vertices otherwise)
     select = make("select")
-    stretched, rigid = make("rc", parts=False), make("rc", stretch=False, parts=False)
+    stretched = make("rc", parts=False, lattice=False)
+    rigid = make("rc", stretch=False, parts=False, lattice=False)
     items = [i for i in range(len(train)) if train[i]["category"] in STRETCH][:4]
     assert items
     for index in items:
@@ -166,7 +167,7 @@ def test_a_kept_stretch_is_reported_as_the_stretched_mesh_where_its_affine_pose_
         item = train[index]
         args = (item["points"].double(), item["intrinsics"], item["category"])
         deformed = make("select").estimate_points(*args, seed=index).mesh.vertices.double()
-        result = make("rc", parts=False).estimate_points(*args, seed=index)
+        result = make("rc", parts=False, lattice=False).estimate_points(*args, seed=index)
         stretched = deformed.numpy() * factors.numpy()
         low, high = stretched.min(0), stretched.max(0)
         expected = (stretched - (low + high) / 2) / np.linalg.norm(high - low)
@@ -178,6 +179,64 @@ def test_a_kept_stretch_is_reported_as_the_stretched_mesh_where_its_affine_pose_
         )
         extents = reported.max(0) - reported.min(0)
         np.testing.assert_allclose(result.size, float(result.similarity.scale) * extents, rtol=1e-5)
+
+
+def test_the_lattice_bends_the_kept_fit_and_is_reported_renormalised_where_it_was_posed(
+    stage_and_crops, monkeypatch
+):
+    """The lattice's last fit (:data:`catpose.refine.LATTICE`), its offsets replaced by
+    known ones: it is asked for after the pose's fit, with the pose's steps at zero and
+    the mesh that fit kept; the reported mesh is that mesh plus the offsets, bounding-box
+    centred and scaled to unit diagonal (NumPy), and the reported pose puts it exactly
+    where the held pose put the bent mesh. With ``lattice=False`` nothing is bent: the
+    lattice is never asked for."""
+    import dataclasses
+
+    import numpy as np
+
+    import catpose.pipeline as pipeline
+
+    calls, fit = [], pipeline.render_and_compare
+
+    def known_offsets(pose, mesh, *args, **options):
+        result = fit(pose, mesh, *args, **options)
+        calls.append((options.get("lattice", 0), pose, mesh, options))
+        if not options.get("lattice"):
+            return result
+        vertices = mesh.vertices.double()
+        offsets = 0.05 * torch.sin(7.0 * vertices[:, [1, 2, 0]])
+        return dataclasses.replace(result, similarity=pose.to(torch.float64), offsets=offsets)
+
+    monkeypatch.setattr(pipeline, "render_and_compare", known_offsets)
+    stage, train = stage_and_crops
+    make = lambda **options: PoseEstimator(  # noqa: E731
+        stage.deform_net, stage.net.eval(), stage.config, "rc", **options
+    )
+    index = next(i for i in range(len(train)) if train[i]["category"] in pipeline.LATTICE)
+    item = train[index]
+    args = (item["points"].double(), item["intrinsics"], item["category"])
+    result = make().estimate_points(*args, seed=index)
+    degree, held, before, options = calls[-1]
+    assert degree == pipeline.LATTICE[item["category"]] > 0
+    assert options["rotation_lr"] == options["translation_lr"] == options["scale_lr"] == 0.0
+    assert all(call[0] == 0 for call in calls[:-1])  # the pose's fits, unbent
+    bent = before.vertices.double().numpy() + 0.05 * np.sin(
+        7.0 * before.vertices.double().numpy()[:, [1, 2, 0]]
+    )
+    low, high = bent.min(0), bent.max(0)
+    expected = (bent - (low + high) / 2) / np.linalg.norm(high - low)
+    reported = result.mesh.vertices.double().numpy()
+    np.testing.assert_allclose(reported, expected, atol=1e-9)
+    np.testing.assert_allclose(
+        result.similarity.apply(torch.from_numpy(reported)).numpy(),
+        held.to(torch.float64).apply(torch.from_numpy(bent)).numpy(),
+        atol=1e-9,
+    )
+    extents = reported.max(0) - reported.min(0)
+    np.testing.assert_allclose(result.size, float(result.similarity.scale) * extents, rtol=1e-6)
+    calls.clear()
+    make(lattice=False).estimate_points(*args, seed=index)
+    assert calls and all(call[0] == 0 for call in calls)
 
 
 @pytest.fixture
@@ -228,7 +287,8 @@ def _ray_cast_observation(instance, truth):
 def _select_rc_and_partless(stage, instance, truth, category: str):
     """``instance`` (a normalised mesh) placed by ``truth`` and ray cast by trimesh into a
     128x96 camera, then estimated from that observation: ``select``'s deformed mesh
-    vertices, ``rc``'s result and ``rc``'s with ``parts=False``."""
+    vertices, ``rc``'s result and ``rc``'s with ``parts=False`` (both without the
+    lattice, which would bend the fitted part's mesh further)."""
     camera, observed, pixels = _ray_cast_observation(instance, truth)
 
     def estimate(refine, **options):
@@ -238,7 +298,7 @@ def _select_rc_and_partless(stage, instance, truth, category: str):
         return estimator.estimate_points(observed, camera, category, seed=0, pixels=pixels)
 
     deformed = estimate("select").mesh.vertices.double()
-    return deformed, estimate("rc"), estimate("rc", parts=False)
+    return deformed, estimate("rc", lattice=False), estimate("rc", parts=False, lattice=False)
 
 
 def test_rc_fits_a_laptops_lid_and_reports_its_angle(stage_and_crops, rc_kept):
@@ -473,7 +533,8 @@ def test_rc_puts_its_shape_prior_only_on_crops_the_image_border_cuts(stage_and_c
     priors = []
 
     def recording(*args, **options):
-        priors.append(options["shape_prior"])
+        if not options.get("lattice"):  # the pose's fit (the lattice's has no prior)
+            priors.append(options["shape_prior"])
         return original(*args, **options)
 
     original = pipeline.render_and_compare

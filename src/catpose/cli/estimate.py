@@ -88,6 +88,12 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "(keep the deformed template's)",
     )  # fmt: skip
     parser.add_argument(
+        "--no-lattice", action="store_true",
+        help="with --refine rc, do not bend the fitted mesh by a free-form lattice at the end "
+        "(the pose held; by default every category's mesh is bent toward the observed "
+        "surface, see catpose.refine.LATTICE)",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-support", action="store_true",
         help="do not find the plane the objects stand on (by default the network's pose is "
         "turned upright on the table found outside the masks, with --refine none or icp its box "
@@ -181,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
         support=not args.no_support,
         stretch=not args.no_stretch,
         parts=not args.no_parts,
+        lattice=not args.no_lattice,
     )
     frame = estimator.estimate_frame(
         torch.from_numpy(depth), torch.from_numpy(mask.astype(np.int64)), intrinsics,

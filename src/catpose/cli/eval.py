@@ -27,9 +27,10 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
         "--methods",
         default="ours,ours+icp,icp",
         help="comma-separated: icp, ours, ours+icp, ours+select, ours+rc, ours+rc-rigid (rc "
-        "fitting the pose only, neither the shape's stretch nor its movable part), "
-        "ours+rc-noparts (rc without the laptop's lid, the bottle's body height, the bowl's "
-        "taper and the camera's lens), "
+        "fitting the pose only, neither the shape's stretch, its movable part nor its "
+        "lattice), ours+rc-noparts (rc without the laptop's lid, the bottle's body height, "
+        "the bowl's taper and the camera's lens), ours+rc-nolattice (rc without the "
+        "free-form lattice bending the mesh at the end), "
         "ours+rc-interior, ours+rc-softras, ours-nodef",
     )
     parser.add_argument(

@@ -12,7 +12,8 @@ evaluation).
   :func:`stretched_shape`) and its movable part (:data:`PARTS`: the laptop's lid, the
   bottle's shoulder, the bowl's taper, the camera's lens with the mesh's box kept,
   :data:`BOXED_PARTS`); from :func:`runner_ups` of the selection too (cameras, upright
-  laptops), the one with the higher final score kept.
+  laptops), the one with the higher final score kept; last the kept mesh bent by a
+  free-form lattice with the pose held (:data:`LATTICE`, :mod:`catpose.refine.lattice`).
 - :func:`support_plane`, :func:`upright`: the table's normal as the objects' up axis;
   with it, both refinements start upright and rotate only about it.
 - :func:`visible_points`: what the camera sees of a posed mesh (rendered, lifted).
@@ -52,6 +53,10 @@ from catpose.refine.pixels import (
 )
 from catpose.refine.render_compare import (
     BOXED_PARTS,
+    LATTICE,
+    LATTICE_ITERATIONS,
+    LATTICE_PRIOR,
+    LATTICE_STEP,
     MIN_ITERATIONS,
     PART_STEP,
     PARTS,
@@ -85,6 +90,10 @@ __all__ = [
     "Handle",
     "Hypothesis",
     "ICP_PASSES",
+    "LATTICE",
+    "LATTICE_ITERATIONS",
+    "LATTICE_PRIOR",
+    "LATTICE_STEP",
     "MIN_ITERATIONS",
     "NETWORK_SCALE",
     "PARTS",

@@ -31,6 +31,11 @@ its BVH each step (about 1.1-1.2 us per face on this project's VM: 1.3 ms for th
 laptop and the camera, 2.5 for the bottle, 3.2 for the bowl). A part of
 :data:`BOXED_PARTS` moves within the mesh's bounding box
 (:attr:`catpose.shapes.parts.TemplatePart.keep_box`).
+
+With ``lattice`` the mesh is also bent by a free-form deformation, a Bernstein lattice's
+control offsets (:mod:`catpose.refine.lattice`), added after the part's motion and before
+the stretch; :class:`catpose.pipeline.PoseEstimator` fits it last, alone, with the pose's
+steps at zero (:data:`LATTICE`).
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ from catpose.errors import InputError
 from catpose.geometry import Affine, Similarity, TriangleMesh, axis_angle_to_matrix
 from catpose.losses import geometric_consistency_loss
 from catpose.refine.adam import VectorAdam
+from catpose.refine.lattice import lattice_offsets, lattice_weights
 from catpose.refine.pixels import PixelObservation, WindowObservation, observation_in_window
 from catpose.render.base import RenderOutput
 from catpose.shapes.parts import TemplatePart
@@ -52,6 +58,10 @@ from catpose.shapes.parts import TemplatePart
 __all__ = [
     "BOXED_PARTS",
     "DEPTH_SCALE",
+    "LATTICE",
+    "LATTICE_ITERATIONS",
+    "LATTICE_PRIOR",
+    "LATTICE_STEP",
     "MIN_ITERATIONS",
     "OCCLUSION_MARGIN",
     "PARTS",
@@ -138,6 +148,48 @@ at 10 deg / 5 cm 73.4 -> 72.2, 81.1 -> 78.6, 76.1 -> 74.5, all categories' 83.7 
 85.4 -> 85.0, 82.0 -> 81.7, the score's AUC 0.94 -> 0.92, 0.92 -> 0.90, 0.91 -> 0.88.
 Adopted (2026-12-18) for the shapes and boxes. The refinement takes about 12 % longer
 with the stretch (more steps before it stops)."""
+
+
+LATTICE: dict[str, int] = {"bottle": 3, "bowl": 3, "camera": 3, "mug": 3}
+"""The Bernstein degree of the free-form lattice fitted last per category (the others:
+none): :class:`catpose.pipeline.PoseEstimator` with ``refine="rc"`` bends the kept fit's
+mesh by a lattice of ``(degree + 1)^3`` control points over its box
+(:mod:`catpose.refine.lattice`), the pose held (its steps at 0), for at most
+:data:`LATTICE_ITERATIONS` steps of the per-pixel objective plus :data:`LATTICE_PRIOR`
+times the control offsets' squared sum. The stretch and the parts follow the families'
+proportions and one part each; no stretch reaches what is left (the best radial or free
+stretch of the template, fitted to each true shape directly by its Chamfer distance,
+left cameras at 4.94 x1e-3 of the template's 4.95 and mugs at 1.20 of 1.42 on the
+139-instance development set below): a camera's lens radius, offset, grip and hump, a
+mug's handle and profile, a bottle's neck, a bowl's wall. Measured with the demo model
+on two development sets (16 demo-spec scenes, 139 instances, and 15 tabletop-spec scenes
+at 640x480, 93 instances; held-out shapes), Ours+rc without -> with it: shape Chamfer
+distance (x1e-3) 1.59 -> 1.44 and 1.93 -> 1.82 (templates 2.81 and 3.45), cameras
+3.93 -> 3.48 and 4.86 -> 4.66, bowls 0.76 -> 0.54 and 0.93 -> 0.75, mugs 1.14 -> 1.00
+and 1.51 -> 1.41, bottles 1.32 -> 1.21 and 2.32 -> 2.17; IoU75 76.1 -> 79.2 and
+59.8 -> 64.8; 5 deg / 5 cm 93.1 -> 94.0 and 80.2 -> 80.2 (the pose is held; the box
+moves with the bent mesh's); the score's AUC 0.84 -> 0.83 and 0.75 -> 0.75; 1.14x the
+time on both (one process). Not for cans (1.61 -> 1.58 and 1.28 -> 1.29) or laptops
+(0.79 -> 0.90 and 0.65 -> 0.74: the lattice bends the thin lid and base). Not adopted:
+the lattice fitted jointly with the pose in render-and-compare's own steps (cameras
+2.97 and 4.03, but cans 2.55 and 2.03 and 5 deg / 5 cm 88.3 and 77.0), with its affine
+part projected out (5 deg / 5 cm 90.2 and 77.1); a prior of 0.1 (CD 1.48 on the first
+set), a step of 0.02 (1.47), degree 4 (1.43 against degree 3's 1.41, all six
+categories, 20 steps)."""
+
+LATTICE_ITERATIONS = 8
+"""The most steps of the lattice's fit (:data:`LATTICE`). On the development sets of
+:data:`LATTICE`, 8 / 12 / 20 / 40 steps (cans bent too; at 20 and 40 laptops as well):
+shape CD 1.435 / 1.422 / 1.442 / 1.442 and 1.822 / 1.809 / 1.817 / 1.817; each step
+costs a render with its BVH rebuilt. At 8 on the demo's test scenes with 2 workers Ours+rc
+took 0.259 s/object against 0.235 without (the same run, 2026-12-22)."""
+
+LATTICE_STEP = 0.01
+"""The step size of the lattice's control offsets (normalised object units per step)."""
+
+LATTICE_PRIOR = 1.0
+"""Weight of the lattice's control offsets' squared sum in its objective: a control
+point no pixel constrains (the object's far side) stays at zero."""
 
 
 PARTS = ("laptop", "bottle", "bowl", "camera")
@@ -338,6 +390,9 @@ class RefineResult:
     part: The movable part's motion of ``similarity``'s step (radians, factor, length
         or taper: :meth:`catpose.shapes.parts.TemplatePart.move`), or None without
         ``part``.
+    offsets: ``(M, 3)`` per-vertex displacements of ``similarity``'s step's lattice
+        (mesh frame, added after the part's motion and before the stretch), or None
+        without ``lattice``.
     """
 
     similarity: Similarity
@@ -347,6 +402,7 @@ class RefineResult:
     start_overlap: float | None = None
     stretch: torch.Tensor | None = None
     part: float | None = None
+    offsets: torch.Tensor | None = None
 
 
 def render_and_compare(
@@ -369,6 +425,9 @@ def render_and_compare(
     shape_prior: float = 0.0,
     min_iterations: int = MIN_ITERATIONS,
     part_start: float | None = None,
+    lattice: int = 0,
+    lattice_lr: float = 0.01,
+    lattice_prior: float = 1.0,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
@@ -408,13 +467,20 @@ def render_and_compare(
         part_start: The part's motion to start from (None: ``part.at_rest``, the mesh as
             it is), e.g. the motion :func:`catpose.refine.select_part_hypothesis` kept;
             ``mesh`` stays the unmoved one and the fit stays within the part's range.
+        lattice: Also fit a free-form deformation of the mesh: the offsets of a Bernstein
+            lattice of this degree over its box (:mod:`catpose.refine.lattice`;
+            ``(lattice + 1)^3`` control points; 0: none, :data:`LATTICE`).
+        lattice_lr: The control points' step size (the mesh's normalised units).
+        lattice_prior: Weight of the sum of the control offsets' squares in the
+            objective (what no pixel constrains stays where the mesh has it).
 
     Raises:
         InputError: ``axis`` is not a non-zero ``(3,)`` vector; ``stretch`` is unknown;
             ``iterations``, ``patience`` or ``min_iterations`` is below 1;
             ``shape_prior`` is negative or NaN;
             ``mesh`` does not have ``part``'s template's vertex count; ``part_start``
-            without ``part`` or outside its range.
+            without ``part`` or outside its range; ``lattice`` not an integer >= 0, or
+            ``lattice_prior`` negative or NaN.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
@@ -426,6 +492,10 @@ def render_and_compare(
         raise InputError(f"stretch must be one of {STRETCH_MODES}, got {stretch!r}")
     if not shape_prior >= 0:
         raise InputError(f"shape_prior must be a weight >= 0, got {shape_prior}")
+    if not (isinstance(lattice, int) and lattice >= 0):
+        raise InputError(f"lattice must be a degree >= 0 (0: none), got {lattice!r}")
+    if not lattice_prior >= 0:
+        raise InputError(f"lattice_prior must be a weight >= 0, got {lattice_prior}")
     if part_start is not None and (part is None or not part.low <= part_start <= part.high):
         where = "without a part" if part is None else f"outside [{part.low:.4g}, {part.high:.4g}]"
         raise InputError(f"part_start {part_start} {where}")
@@ -450,20 +520,27 @@ def render_and_compare(
     # depend on a gradient's scale, so this is Adam with one step size per part.
     stretches = {"none": 0, "radial": 2, "free": 3}[stretch]
     moves = 0 if part is None else 1
+    weights = None if lattice == 0 else lattice_weights(vertices, lattice)
+    controls = 0 if weights is None else 3 * weights.shape[1]
     step_sizes = torch.tensor(
         [rotation_lr] * turns
         + [translation_lr] * 3
         + [scale_lr]
         + [stretch_lr] * stretches
-        + [part_lr] * moves,
+        + [part_lr] * moves
+        + [lattice_lr] * controls,
         dtype=torch.float64,
     )
-    unit = torch.zeros(turns + 4 + stretches + moves, dtype=torch.float64, requires_grad=True)
+    unit = torch.zeros(
+        turns + 4 + stretches + moves + controls, dtype=torch.float64, requires_grad=True
+    )
     optimizer = VectorAdam(unit, lr=1.0)  # torch.optim.Adam's steps, bitwise
 
     def current() -> tuple[Similarity, torch.Tensor | None, torch.Tensor | None]:
         """The step's pose, stretch factors (or None) and part motion (or None)."""
         correction = unit * step_sizes
+        if controls:
+            correction = correction[:-controls]
         motion = None
         if moves:
             motion = (start_motion + correction[-1]).clamp(part.low, part.high)
@@ -497,8 +574,16 @@ def render_and_compare(
         ).loss
         return loss, None
 
+    def control_offsets() -> torch.Tensor | None:
+        """The step's ``(K, 3)`` lattice control offsets (None without the lattice)."""
+        if not controls:
+            return None
+        return (unit[-controls:] * step_sizes[-controls:]).reshape(-1, 3)
+
     best_loss, best_pose, best_stretch, losses, stall = float("inf"), pose, None, [], 0
-    best_motion = start_motion
+    best_motion, best_offsets = start_motion, None
+    if weights is not None:
+        best_offsets = torch.zeros_like(vertices)
     if stretches:
         best_stretch = torch.ones(3, dtype=torch.float64)
     step, overlap, start_overlap, best_render = 0, None, None, None
@@ -507,9 +592,15 @@ def render_and_compare(
             candidate, factors, motion = current()
             frame = candidate if factors is None else Affine.stretched(candidate, factors)
             shape = vertices if motion is None else part.move(vertices, motion)
+            control, offsets = control_offsets(), None
+            if control is not None:
+                offsets = lattice_offsets(weights, control)
+                shape = shape + offsets
             loss, out = objective(shape, frame, seed + step)
             if shape_prior > 0 and (factors is not None or motion is not None):
                 loss = loss + shape_prior * _shape_penalty(factors, motion, part)
+            if control is not None and lattice_prior > 0:
+                loss = loss + lattice_prior * (control**2).sum()
             if in_window is not None and step == 1:
                 start_overlap = silhouette_overlap(out, in_window)
             value = float(loss.detach())
@@ -520,6 +611,8 @@ def render_and_compare(
                     best_stretch = factors.detach()
                 if motion is not None:
                     best_motion = float(motion.detach())
+                if offsets is not None:
+                    best_offsets = offsets.detach()
                 if in_window is not None:
                     best_render = out if step > 1 else None
             else:
@@ -533,7 +626,9 @@ def render_and_compare(
         overlap = (
             start_overlap if best_render is None else silhouette_overlap(best_render, in_window)
         )
-    return RefineResult(best_pose, losses, step, overlap, start_overlap, best_stretch, best_motion)
+    return RefineResult(
+        best_pose, losses, step, overlap, start_overlap, best_stretch, best_motion, best_offsets
+    )
 
 
 def _shape_penalty(
