@@ -90,8 +90,8 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-lattice", action="store_true",
         help="with --refine rc, do not bend the fitted mesh by a free-form lattice at the end "
-        "(the pose held; by default every category's mesh is bent toward the observed "
-        "surface, see catpose.refine.LATTICE)",
+        "(by default the mesh of bottles, bowls, cameras and mugs is bent toward the "
+        "observed surface with the pose held: catpose.refine.LATTICE)",
     )  # fmt: skip
     parser.add_argument(
         "--no-support", action="store_true",

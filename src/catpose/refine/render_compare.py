@@ -157,11 +157,12 @@ mesh by a lattice of ``(degree + 1)^3`` control points over its box
 (:mod:`catpose.refine.lattice`), the pose held (its steps at 0), for at most
 :data:`LATTICE_ITERATIONS` steps of the per-pixel objective plus :data:`LATTICE_PRIOR`
 times the control offsets' squared sum. The stretch and the parts follow the families'
-proportions and one part each; no stretch reaches what is left (the best radial or free
-stretch of the template, fitted to each true shape directly by its Chamfer distance,
-left cameras at 4.94 x1e-3 of the template's 4.95 and mugs at 1.20 of 1.42 on the
-139-instance development set below): a camera's lens radius, offset, grip and hump, a
-mug's handle and profile, a bottle's neck, a bowl's wall. Measured with the demo model
+proportions and one part each; what they leave (a camera's lens radius, offset, grip and
+hump, a mug's handle and profile, a bottle's neck, a bowl's wall) only a freer
+deformation can follow, and from one view the stretch falls short of its own best (fitted
+to each true shape directly by its Chamfer distance, the best stretch reaches cameras
+3.35 x1e-3 and mugs 0.91 on the 139-instance development set below, of the template's
+4.95 and 1.42; render-and-compare's stretch and parts 3.93 and 1.14). Measured with the demo model
 on two development sets (16 demo-spec scenes, 139 instances, and 15 tabletop-spec scenes
 at 640x480, 93 instances; held-out shapes), Ours+rc without -> with it: shape Chamfer
 distance (x1e-3) 1.59 -> 1.44 and 1.93 -> 1.82 (templates 2.81 and 3.45), cameras
