@@ -719,7 +719,7 @@ class PoseEstimator:
                         overlap, fitted_part = polished.overlap, polished.fitted_part
                 final_score = best_final  # None with one start: computed below
                 degree = LATTICE.get(info.name, 0) if self.lattice else 0
-                if degree:
+                if degree and mesh.faces is not None:  # (not Ours-P's point template)
                     similarity, mesh, visible, overlap = self._bend(
                         similarity, mesh, observed, intrinsics, pixels, degree, seed
                     )
