@@ -4,10 +4,10 @@ A lattice of ``(degree + 1)^3`` control points spans the mesh's bounding box; mo
 control point ``(i, j, k)`` by ``c_ijk`` moves a vertex at box coordinates
 ``u = (u_x, u_y, u_z)`` in ``[0, 1]^3`` by ``sum_ijk B_i(u_x) B_j(u_y) B_k(u_z) c_ijk``,
 with ``B`` the Bernstein polynomials of ``degree`` (Sederberg and Parry's free-form
-deformation). The displacement is smooth and low-frequency: it can thicken a lens,
-widen a cup's rim or bend a wall without the per-vertex noise a free vertex fit picks
-up from one view, and a control point no pixel sees keeps its zero offset (the
-objective's prior holds it there). The weights depend only on the unmoved vertices, so
+deformation). The displacement is smooth and low-frequency (a polynomial of the box
+coordinates): it widens or narrows a region of the mesh, such as a lens, a rim or a
+wall, rather than single vertices, and a control point no pixel constrains is held at
+zero offset by the objective's prior. The weights depend only on the unmoved vertices, so
 they are computed once per refinement (:func:`lattice_weights`) and the deformation is
 one matrix product per step (:func:`lattice_offsets`).
 """
