@@ -427,8 +427,8 @@ def render_and_compare(
     min_iterations: int = MIN_ITERATIONS,
     part_start: float | None = None,
     lattice: int = 0,
-    lattice_lr: float = 0.01,
-    lattice_prior: float = 1.0,
+    lattice_lr: float = LATTICE_STEP,
+    lattice_prior: float = LATTICE_PRIOR,
 ) -> RefineResult:
     """Refine ``pose`` of ``mesh`` (normalised frame) to ``(N, 3)`` observed points.
 
