@@ -577,6 +577,7 @@ def test_a_lattice_degree_or_prior_out_of_range_is_named():
     mesh = template("can")
     truth, observed, _ = _case(mesh)
     for options, match in (({"lattice": -1}, "lattice"), ({"lattice": 2.0}, "lattice"),
+                           ({"lattice": True}, "lattice"),  # not degree 1 by accident
                            ({"lattice": 2, "lattice_prior": -1.0}, "lattice_prior")):  # fmt: skip
         with pytest.raises(InputError, match=match):
             render_and_compare(truth, mesh, observed, _crops("mitsuba"), **options)

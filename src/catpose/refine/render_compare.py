@@ -480,8 +480,8 @@ def render_and_compare(
             ``iterations``, ``patience`` or ``min_iterations`` is below 1;
             ``shape_prior`` is negative or NaN;
             ``mesh`` does not have ``part``'s template's vertex count; ``part_start``
-            without ``part`` or outside its range; ``lattice`` not an integer >= 0, or
-            ``lattice_prior`` negative or NaN.
+            without ``part`` or outside its range; ``lattice`` not an integer >= 0 (a
+            bool is refused), or ``lattice_prior`` negative or NaN.
     """
     if axis is not None and (axis.shape != (3,) or not float(axis.double().norm()) > 1e-12):
         raise InputError(f"axis must be a non-zero (3,) vector, got {axis.tolist()}")
@@ -493,7 +493,8 @@ def render_and_compare(
         raise InputError(f"stretch must be one of {STRETCH_MODES}, got {stretch!r}")
     if not shape_prior >= 0:
         raise InputError(f"shape_prior must be a weight >= 0, got {shape_prior}")
-    if not (isinstance(lattice, int) and lattice >= 0):
+    # a bool is an int to Python: True would silently mean degree 1
+    if isinstance(lattice, bool) or not (isinstance(lattice, int) and lattice >= 0):
         raise InputError(f"lattice must be a degree >= 0 (0: none), got {lattice!r}")
     if not lattice_prior >= 0:
         raise InputError(f"lattice_prior must be a weight >= 0, got {lattice_prior}")
