@@ -13,6 +13,10 @@ easier input and a smaller output does better, before any pose:
   (:mod:`catpose.refine.lattice`), the mesh renormalised (bbox centred, diagonal 1);
 - **network**: a shared per-point MLP (3-64-128-256, max and mean pooled), the category
   one-hot, an MLP head (256-128), a zero-initialised output layer (starts at the template);
+- **augmentation** (``--augment A``): each training view and its target stretched by
+  ``exp(U(-A, A))`` along the up axis and (isotropically) across it, which commutes with
+  the unknown yaw, the view re-normalised to height 1 and the target to diagonal 1: new
+  proportions, label-free;
 - **supervision** (``--target``): stage 1's, the Chamfer distance of 1024 surface samples
   to the instance's coarse cloud (``coarse``), or the mesh Ours+rc reports for the same
   training crop (``rc``, label-free; per-vertex squared distance, same topology), from a
@@ -35,6 +39,8 @@ instances of ``catpose synth --spec scenes/demo.yaml --num-scenes 16 --seed 3000
     --epochs 150 --lr 2e-3                          0.79 / 0.73
     --target rc --epochs 80                         1.08 / 1.13
     --target rc --min-score 0.8 --epochs 80 (218)   0.96 / 1.02
+    --epochs 60 --augment 0.3                       0.73 / 0.77 (laptop 0.34, bottle 1.56)
+    --epochs 150 --lr 2e-3 --augment 0.3            0.74 / 0.77
 
 Cans (0.14-0.30), laptops (0.60-0.67) and mugs (0.58-0.61) are read from the view, bowls
 a little (0.87-0.91); bottles (1.2-1.6 on the test split) and cameras (1.09) not. DeformNet
@@ -203,6 +209,10 @@ def main() -> None:
     parser.add_argument("--min-score", type=float, default=0.0, help="rc labels kept above")
     parser.add_argument("--label", type=Path, help="write rc labels of the training crops")
     parser.add_argument("--oracle", action="store_true", help="nearest training instance")
+    parser.add_argument(
+        "--augment", type=float, default=0.0,
+        help="stretch training views and targets by exp(U(-A, A)) along and across up",
+    )  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -276,18 +286,28 @@ def main() -> None:
         for first in range(0, len(order), 16):
             batch = [train[i] for i in order[first : first + 16]]
             points = torch.stack([subsample(r["upright"], generator) for r in batch])
+            # proportions augmentation: a stretch along the up axis and an isotropic one
+            # across it commute with the unknown yaw, so the same factors apply to the view
+            # (re-normalised to height 1) and to the object-frame target
+            stretch = torch.ones(len(batch), 3)
+            if args.augment > 0:  # (no draw without it: the documented runs' stream)
+                u = 2 * torch.rand(len(batch), 2, generator=generator) - 1
+                factors = torch.exp(args.augment * u)
+                stretch = torch.stack([factors[:, 1], factors[:, 0], factors[:, 1]], -1)
+                points = points * (stretch / stretch[:, 1:2])[:, None, :]
             points = points + 0.005 * torch.randn(points.shape, generator=generator)
             codes = net(points, torch.tensor([CATEGORIES.index(r["category"]) for r in batch]))
             loss = 0.0
-            for code, row in zip(codes, batch, strict=True):
+            for code, row, factor in zip(codes, batch, stretch, strict=True):
                 shape, control = predicted_shape(code, row["category"], templates, weights)
+                target = row["target"] if args.target == "rc" else row["coarse"]
+                if args.augment > 0:
+                    target = renormalised(target * factor)
                 if args.target == "rc":
-                    fit = ((shape - row["target"]) ** 2).sum(-1).mean()
+                    fit = ((shape - target) ** 2).sum(-1).mean()
                 else:
                     faces = templates[row["category"]].faces
-                    fit = chamfer_distance(
-                        sample_surface(shape, faces, 1024, generator), row["coarse"]
-                    )
+                    fit = chamfer_distance(sample_surface(shape, faces, 1024, generator), target)
                 loss = loss + fit + args.prior * (control**2).sum()
             loss = loss / len(batch)
             optimiser.zero_grad()
