@@ -62,8 +62,14 @@ import torch
 from torch import nn
 
 from catpose.data.crops import ObjectCropDataset
+from catpose.errors import CatposeError
 from catpose.eval.shape_metrics import shape_chamfer
-from catpose.geometry import TriangleMesh, chamfer_distance, sample_surface
+from catpose.geometry import (
+    TriangleMesh,
+    chamfer_distance,
+    normalize_to_unit_diagonal,
+    sample_surface,
+)
 from catpose.refine.lattice import lattice_weights
 from catpose.shapes import template
 
@@ -87,8 +93,7 @@ def gravity_frame(points: torch.Tensor, normal: torch.Tensor, offset: float) -> 
 
 def renormalised(vertices: torch.Tensor) -> torch.Tensor:
     """Bounding box centred at the origin, diagonal 1 (differentiable)."""
-    low, high = vertices.amin(0), vertices.amax(0)
-    return (vertices - (low + high) / 2) / (high - low).norm()
+    return normalize_to_unit_diagonal(vertices)[0]
 
 
 class UprightShapeNet(nn.Module):
@@ -149,7 +154,8 @@ def crops(folder: Path, truth: bool) -> tuple[list[dict], dict]:
         row["upright"] = gravity_frame(item["points"].float(), plane.normal.float(), plane.offset)
         if truth:
             key = item["ground_truth"].mesh
-            meshes.setdefault(key, dataset.truth_mesh(item["ground_truth"]))
+            if key not in meshes:  # read each instance's mesh once
+                meshes[key] = dataset.truth_mesh(item["ground_truth"])
             row["mesh"] = key
         else:
             row["coarse"] = None if item["coarse"] is None else item["coarse"].float()
@@ -171,7 +177,7 @@ def label_with_rc(run: Path, rows: list[dict], out: Path) -> None:
                 item["points"].double(), item["intrinsics"], item["category"],
                 seed=row["index"], plane=item.get("plane"), pixels=item.get("pixels"),
             )  # fmt: skip
-        except Exception as exc:  # a degenerate crop is left out, as the evaluation would
+        except CatposeError as exc:  # a degenerate crop is left out, as the evaluation would
             print(f"crop {row['index']}: {exc}")
             continue
         labels[row["index"]] = (result.mesh.vertices.float(), result.score)
