@@ -42,6 +42,17 @@ instances of ``catpose synth --spec scenes/demo.yaml --num-scenes 16 --seed 3000
     --epochs 60 --augment 0.3                       0.73 / 0.77 (laptop 0.34, bottle 1.56)
     --epochs 150 --lr 2e-3 --augment 0.3            0.74 / 0.77
 
+Session 37, the same data (T120: 120 more training scenes, ``catpose synth --spec
+scenes/demo.yaml --num-scenes 120 --shape-split train --seed 5000000`` and ``catpose
+coarse-pc --views 8``):
+
+    --train RUN/data/train --train T120 --augment 0.3 --epochs 30 (1365 crops)
+                                                    0.74 / 0.815
+    --parts --augment 0.3 --epochs 60               0.73 / 0.78 (laptop 0.29)
+    --frame truth --epochs 60 (oracle input)        1.28 / 1.37 (never leaves the mean)
+    --frame yaw --augment 0.3 --epochs 60 (oracle)  0.82 / 0.955 (cameras 1.02)
+    --neck-augment 0.4 --augment 0.3 --epochs 60    0.76 / 0.80 (bottles 1.77)
+
 Cans (0.14-0.30), laptops (0.60-0.67) and mugs (0.58-0.61) are read from the view, bowls
 a little (0.87-0.91); bottles (1.2-1.6 on the test split) and cameras (1.09) not. DeformNet
 on the same split: 0.99 (``deform_cd_per_category.py``).
@@ -49,6 +60,7 @@ on the same split: 0.99 (``deform_cd_per_category.py``).
 Usage:
     python scripts/diagnostics/upright_shape_net.py --run runs/demo [--extra DIR]
         [--epochs 60] [--lr 1e-3] [--degree 3] [--target coarse|rc --labels F.pt]
+        [--train DIR ...] [--parts] [--frame upright|truth|yaw] [--neck-augment A]
     python scripts/diagnostics/upright_shape_net.py --run runs/demo --label F.pt
     python scripts/diagnostics/upright_shape_net.py --run runs/demo --oracle
 """
@@ -76,12 +88,17 @@ from catpose.shapes import template
 CATEGORIES = ("bottle", "bowl", "camera", "can", "laptop", "mug")
 
 
-def gravity_frame(points: torch.Tensor, normal: torch.Tensor, offset: float) -> torch.Tensor:
-    """``(N, 3)`` camera-frame points in the upright, view-aligned frame, height 1."""
+def gravity_frame(
+    points: torch.Tensor, normal: torch.Tensor, offset: float, heading: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``(N, 3)`` camera-frame points in the upright frame, height 1: +z the horizontal
+    direction from the camera to the points, or that of ``heading`` (``(3,)``, camera
+    frame) when given."""
     up = normal / normal.norm()
     centroid = points.mean(0)
     foot = centroid - (centroid @ up + offset) * up
-    ahead = centroid - (centroid @ up) * up
+    ahead = centroid if heading is None else heading
+    ahead = ahead - (ahead @ up) * up
     ahead = ahead / ahead.norm()
     rotation = torch.stack([torch.linalg.cross(up, ahead), up, ahead])
     q = (points - foot) @ rotation.T
@@ -99,9 +116,9 @@ def renormalised(vertices: torch.Tensor) -> torch.Tensor:
 class UprightShapeNet(nn.Module):
     """Observed upright points ``(B, N, 3)`` + category -> ``(B, 3 + 3K)`` shape code."""
 
-    def __init__(self, controls: int):
+    def __init__(self, controls: int, parts: bool = False):
         super().__init__()
-        self.width = 3 + 3 * controls
+        self.width = 3 + 3 * controls + int(parts)
         self.point = nn.Sequential(
             nn.Linear(3, 64), nn.GELU(), nn.Linear(64, 128), nn.GELU(), nn.Linear(128, 256)
         )
@@ -125,10 +142,19 @@ class UprightShapeNet(nn.Module):
         return code[torch.arange(len(points)), category]
 
 
-def predicted_shape(code, category, templates, weights):
-    """The template stretched and bent by one ``(3 + 3K,)`` code, renormalised."""
-    control = code[3:].view(-1, 3) * 0.1
+def predicted_shape(code, category, templates, weights, parts=None):
+    """The template stretched and bent by one ``(3 + 3K [+ 1],)`` code, renormalised;
+    with ``parts`` (category -> :class:`catpose.shapes.parts.TemplatePart`) the last
+    entry moves the category's part within its range (zero: at rest)."""
+    control = code[3 : 3 + 3 * weights[category].shape[1]].view(-1, 3) * 0.1
     bent = templates[category].vertices.float() + weights[category] @ control
+    part = (parts or {}).get(category)
+    if part is not None:
+        rest = (part.at_rest - part.low) / (part.high - part.low)
+        value = part.low + (part.high - part.low) * torch.sigmoid(
+            code[-1] + float(np.log(rest / (1 - rest)))
+        )
+        bent = part.move(bent.double(), value.double()).float()
     return renormalised(bent * torch.exp(0.5 * torch.tanh(code[:3]))), control
 
 
@@ -138,12 +164,20 @@ def subsample(points, generator, n=512):
     return points[torch.randperm(len(points), generator=generator)[:n]]
 
 
-def crops(folder: Path, truth: bool) -> tuple[list[dict], dict]:
-    """Every crop with a supporting plane: upright points, category, coarse cloud or the
-    true mesh's key; and the true meshes by key."""
+def object_frame(points: torch.Tensor, sRT: torch.Tensor) -> torch.Tensor:
+    """``(N, 3)`` camera-frame points in the normalised object frame of a ``(4, 4)`` sRT."""
+    inverse = torch.linalg.inv(sRT.double())
+    return (points.double() @ inverse[:3, :3].T + inverse[:3, 3]).float()
+
+
+def crops(folder: Path, truth: bool, frame: str = "upright") -> tuple[list[dict], dict]:
+    """Every crop with a supporting plane: its points in ``frame`` (``upright``; oracles:
+    ``truth``, the true object frame, ``yaw``, upright but turned to the true heading), category, coarse cloud (training) or
+    the true mesh's key; and the true meshes by key."""
     dataset = ObjectCropDataset(
-        folder, num_points=None, ground_truth=truth, support=True, coarse_points=2048
-    )
+        folder, num_points=None, ground_truth=truth or frame in ("truth", "yaw"), support=True,
+        coarse_points=2048,
+    )  # fmt: skip
     rows, meshes = [], {}
     for index in range(len(dataset)):
         item = dataset[index]
@@ -151,13 +185,19 @@ def crops(folder: Path, truth: bool) -> tuple[list[dict], dict]:
         if plane is None:
             continue
         row = {"index": index, "category": item["category"], "points": item["points"]}
-        row["upright"] = gravity_frame(item["points"].float(), plane.normal.float(), plane.offset)
+        if frame == "truth":
+            row["upright"] = object_frame(item["points"], item["ground_truth"].sRT)
+        else:  # yaw: the true object +z as the heading (an oracle)
+            heading = item["ground_truth"].sRT[:3, 2].float() if frame == "yaw" else None
+            row["upright"] = gravity_frame(
+                item["points"].float(), plane.normal.float(), plane.offset, heading
+            )
         if truth:
             key = item["ground_truth"].mesh
             if key not in meshes:  # read each instance's mesh once
                 meshes[key] = dataset.truth_mesh(item["ground_truth"])
             row["mesh"] = key
-        else:
+        if not truth:
             row["coarse"] = None if item["coarse"] is None else item["coarse"].float()
         rows.append(row)
     return rows, meshes
@@ -219,17 +259,36 @@ def main() -> None:
         "--augment", type=float, default=0.0,
         help="stretch training views and targets by exp(U(-A, A)) along and across up",
     )  # fmt: skip
+    parser.add_argument(
+        "--train", type=Path, action="append", default=[],
+        help="training folder(s) with coarse clouds (repeatable; default RUN/data/train)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--parts", action="store_true",
+        help="one more output: the family's movable part (lid, lens, shoulder, taper)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--frame", choices=("upright", "truth", "yaw"), default="upright",
+        help="the network's input frame (oracles: truth, the true object frame; yaw, the "
+        "upright frame turned to the true object's heading)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--neck-augment", type=float, default=0.0,
+        help="stretch the upper half of training bottles (view and target) by exp(U(-A, A))",
+    )  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    train, _ = crops(args.run / "data/train", truth=False)
+    train = []
+    for folder in args.train or [args.run / "data/train"]:
+        train += crops(folder, truth=False, frame=args.frame)[0]
     if args.label:
         label_with_rc(args.run, train, args.label)
         return
-    held_out = [("test", *crops(args.run / "data/test", truth=True))]
-    held_out += [(str(p), *crops(p, truth=True)) for p in args.extra]
+    held_out = [("test", *crops(args.run / "data/test", truth=True, frame=args.frame))]
+    held_out += [(str(p), *crops(p, truth=True, frame=args.frame)) for p in args.extra]
     templates = {c: template(c) for c in CATEGORIES}
 
     if args.oracle:
@@ -260,7 +319,12 @@ def main() -> None:
         train = [row for row in train if row["coarse"] is not None]
     controls = (args.degree + 1) ** 3
     weights = {c: lattice_weights(templates[c].vertices.float(), args.degree) for c in CATEGORIES}
-    net = UprightShapeNet(controls)
+    parts = {}
+    if args.parts:
+        from catpose.shapes.parts import template_part
+
+        parts = {c: template_part(c) for c in CATEGORIES if template_part(c) is not None}
+    net = UprightShapeNet(controls, parts=bool(parts))
     optimiser = torch.optim.Adam(net.parameters(), args.lr, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(0)
     print(f"{len(train)} training crops ({args.target})")
@@ -274,7 +338,7 @@ def main() -> None:
                     category = row["category"]
                     points = subsample(row["upright"], torch.Generator().manual_seed(row["index"]))
                     code = net(points[None], torch.tensor([CATEGORIES.index(category)]))[0]
-                    shape, _ = predicted_shape(code, category, templates, weights)
+                    shape, _ = predicted_shape(code, category, templates, weights, parts)
                     mesh = TriangleMesh(shape.double(), templates[category].faces)
                     truth = meshes[row["mesh"]]
                     per_category.setdefault(category, []).append((
@@ -296,6 +360,15 @@ def main() -> None:
             # across it commute with the unknown yaw, so the same factors apply to the view
             # (re-normalised to height 1) and to the object-frame target
             stretch = torch.ones(len(batch), 3)
+            necks = torch.ones(len(batch))
+            if args.neck_augment > 0:  # bottles: the upper half of the view stretched
+                u = 2 * torch.rand(len(batch), generator=generator) - 1
+                bottle = torch.tensor([r["category"] == "bottle" for r in batch])
+                necks = torch.where(bottle, torch.exp(args.neck_augment * u), 1.0)
+                y = points[..., 1]
+                warped = torch.where(y > 0.5, 0.5 + (y - 0.5) * necks[:, None], y)
+                points = torch.stack([points[..., 0], warped, points[..., 2]], -1)
+                points = points / (0.5 + 0.5 * necks)[:, None, None]
             if args.augment > 0:  # (no draw without it: the documented runs' stream)
                 u = 2 * torch.rand(len(batch), 2, generator=generator) - 1
                 factors = torch.exp(args.augment * u)
@@ -304,9 +377,16 @@ def main() -> None:
             points = points + 0.005 * torch.randn(points.shape, generator=generator)
             codes = net(points, torch.tensor([CATEGORIES.index(r["category"]) for r in batch]))
             loss = 0.0
-            for code, row, factor in zip(codes, batch, stretch, strict=True):
-                shape, control = predicted_shape(code, row["category"], templates, weights)
+            for code, row, factor, neck in zip(codes, batch, stretch, necks, strict=True):
+                shape, control = predicted_shape(code, row["category"], templates, weights, parts)
                 target = row["target"] if args.target == "rc" else row["coarse"]
+                if neck != 1.0:  # the same stretch above half the target's height
+                    low, high = target[:, 1].min(), target[:, 1].max()
+                    t = (target[:, 1] - low) / (high - low)
+                    t = torch.where(t > 0.5, 0.5 + (t - 0.5) * neck, t)
+                    target = renormalised(
+                        torch.stack([target[:, 0], low + t * (high - low), target[:, 2]], -1)
+                    )
                 if args.augment > 0:
                     target = renormalised(target * factor)
                 if args.target == "rc":
