@@ -171,9 +171,10 @@ def object_frame(points: torch.Tensor, sRT: torch.Tensor) -> torch.Tensor:
 
 
 def crops(folder: Path, truth: bool, frame: str = "upright") -> tuple[list[dict], dict]:
-    """Every crop with a supporting plane: its points in ``frame`` (``upright``; oracles:
-    ``truth``, the true object frame, ``yaw``, upright but turned to the true heading), category, coarse cloud (training) or
-    the true mesh's key; and the true meshes by key."""
+    """Every crop with a supporting plane: its points in ``frame`` (``upright``; the
+    oracles ``truth``, the true object frame, and ``yaw``, upright but turned to the true
+    heading), category, coarse cloud (training) or the true mesh's key; and the true
+    meshes by key."""
     dataset = ObjectCropDataset(
         folder, num_points=None, ground_truth=truth or frame in ("truth", "yaw"), support=True,
         coarse_points=2048,
@@ -278,6 +279,8 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
+    if args.label and args.train:
+        parser.error("--label labels RUN/data/train's crops: leave out --train")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
