@@ -52,6 +52,9 @@ coarse-pc --views 8``):
     --frame truth --epochs 60 (oracle input)        1.28 / 1.37 (never leaves the mean)
     --frame yaw --augment 0.3 --epochs 60 (oracle)  0.82 / 0.955 (cameras 1.02)
     --neck-augment 0.4 --augment 0.3 --epochs 60    0.76 / 0.80 (bottles 1.77)
+    --augment 0.3 --epochs 60 --extra DEVTRAIN      0.524 on DEVTRAIN (new instances of
+        the *training* split: ``--shape-split train --seed 6000000 --num-scenes 16``;
+        DeformNet 0.96 there, ``--oracle`` 0.22)
 
 Cans (0.14-0.30), laptops (0.60-0.67) and mugs (0.58-0.61) are read from the view, bowls
 a little (0.87-0.91); bottles (1.2-1.6 on the test split) and cameras (1.09) not. DeformNet
