@@ -64,6 +64,7 @@ Usage:
     python scripts/diagnostics/upright_shape_net.py --run runs/demo [--extra DIR]
         [--epochs 60] [--lr 1e-3] [--degree 3] [--target coarse|rc --labels F.pt]
         [--train DIR ...] [--parts] [--frame upright|truth|yaw] [--neck-augment A]
+        [--save NETWORK.pt]   (for rc_from_upright_net.py)
     python scripts/diagnostics/upright_shape_net.py --run runs/demo --label F.pt
     python scripts/diagnostics/upright_shape_net.py --run runs/demo --oracle
 """
@@ -280,6 +281,7 @@ def main() -> None:
         "--neck-augment", type=float, default=0.0,
         help="stretch the upper half of training bottles (view and target) by exp(U(-A, A))",
     )  # fmt: skip
+    parser.add_argument("--save", type=Path, help="write the trained network's state here")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     if args.label and args.train:
@@ -409,6 +411,9 @@ def main() -> None:
         if epoch % 10 == 9 or epoch == args.epochs - 1:
             print(f"epoch {epoch + 1}: loss {total:.4f} ({time.time() - start:.0f}s)", flush=True)
             evaluate()
+    if args.save:
+        torch.save({"model": net.state_dict(), "degree": args.degree, "parts": args.parts,
+                    "frame": args.frame}, args.save)  # fmt: skip
 
 
 if __name__ == "__main__":
