@@ -52,11 +52,7 @@ def main() -> None:
     weights = {
         c: lattice_weights(templates[c].vertices.float(), saved["degree"]) for c in templates
     }
-    parts = {}
-    if saved["parts"]:
-        from catpose.shapes.parts import template_part
-
-        parts = {c: template_part(c) for c in templates if template_part(c) is not None}
+    parts = usn.movable_parts() if saved["parts"] else {}
     net = usn.UprightShapeNet((saved["degree"] + 1) ** 3, parts=bool(parts))
     net.load_state_dict(saved["model"])
     net.eval()

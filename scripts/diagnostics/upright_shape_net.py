@@ -146,6 +146,14 @@ class UprightShapeNet(nn.Module):
         return code[torch.arange(len(points)), category]
 
 
+def movable_parts() -> dict:
+    """Category -> its template's movable part (:func:`catpose.shapes.parts.template_part`),
+    for the categories that have one."""
+    from catpose.shapes.parts import template_part
+
+    return {c: template_part(c) for c in CATEGORIES if template_part(c) is not None}
+
+
 def predicted_shape(code, category, templates, weights, parts=None):
     """The template stretched and bent by one ``(3 + 3K [+ 1],)`` code, renormalised;
     with ``parts`` (category -> :class:`catpose.shapes.parts.TemplatePart`) the last
@@ -327,11 +335,7 @@ def main() -> None:
         train = [row for row in train if row["coarse"] is not None]
     controls = (args.degree + 1) ** 3
     weights = {c: lattice_weights(templates[c].vertices.float(), args.degree) for c in CATEGORIES}
-    parts = {}
-    if args.parts:
-        from catpose.shapes.parts import template_part
-
-        parts = {c: template_part(c) for c in CATEGORIES if template_part(c) is not None}
+    parts = movable_parts() if args.parts else {}
     net = UprightShapeNet(controls, parts=bool(parts))
     optimiser = torch.optim.Adam(net.parameters(), args.lr, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(0)
