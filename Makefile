@@ -63,8 +63,8 @@ demo: setup
 	$(VENV)/bin/catpose demo
 
 lint: setup
-	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks scripts
+	$(VENV)/bin/ruff format --check src tests benchmarks scripts
 
 clean:
 	rm -rf $(VENV) $(LATEST) build *.egg-info src/*.egg-info .pytest_cache

@@ -81,11 +81,16 @@ for i in range(min(a.n, len(ds))):
     c, truth = item["category"], item["ground_truth"]
     true_mesh = ds.truth_mesh(truth)
     obs = item["points"].double()
-    e = est.estimate_points(obs, item["intrinsics"], c, seed=i, up=item["up"], pixels=item["pixels"])
+    e = est.estimate_points(
+        obs, item["intrinsics"], c, seed=i, up=item["up"], pixels=item["pixels"]
+    )
     r = res[c]
     r["template"].append(shape_chamfer(template(c), true_mesh, 2048, i))
     r["deformnet"].append(shape_chamfer(e.mesh, true_mesh, 2048, i))
-    for name, pose in (("true pose", Similarity.from_matrix(truth.sRT.double())), ("rc pose", e.similarity)):
+    for name, pose in (
+        ("true pose", Similarity.from_matrix(truth.sRT.double())),
+        ("rc pose", e.similarity),
+    ):
         fitted = proportions(obs, pose, c, item["intrinsics"])
         r[name].append(shape_chamfer(fitted, true_mesh, 2048, i))
 cols = ["template", "deformnet", "true pose", "rc pose"]
@@ -94,6 +99,16 @@ rows = []
 for c in sorted(res):
     v = [np.mean(res[c][x]) for x in cols]
     rows.append(v)
-    print(f"{c:8s} " + " ".join(f"{x:10.2f}" for x in v) + "  ratios " + " ".join(f"{x / v[0]:.2f}" for x in v[1:]))
+    print(
+        f"{c:8s} "
+        + " ".join(f"{x:10.2f}" for x in v)
+        + "  ratios "
+        + " ".join(f"{x / v[0]:.2f}" for x in v[1:])
+    )
 m = np.mean(rows, 0)
-print("mean     " + " ".join(f"{x:10.2f}" for x in m) + "  ratios " + " ".join(f"{x / m[0]:.2f}" for x in m[1:]))
+print(
+    "mean     "
+    + " ".join(f"{x:10.2f}" for x in m)
+    + "  ratios "
+    + " ".join(f"{x / m[0]:.2f}" for x in m[1:])
+)

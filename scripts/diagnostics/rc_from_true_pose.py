@@ -31,9 +31,15 @@ from catpose.data.crops import ObjectCropDataset
 from catpose.eval.shape_metrics import shape_chamfer
 from catpose.geometry import Similarity, TriangleMesh
 from catpose.pipeline import PoseEstimator
-from catpose.refine import BOXED_PARTS, PART_STEP, PARTS, STRETCH, render_and_compare
-from catpose.refine import stretched_shape
-from catpose.refine import touches_image_border
+from catpose.refine import (
+    BOXED_PARTS,
+    PART_STEP,
+    PARTS,
+    STRETCH,
+    render_and_compare,
+    stretched_shape,
+    touches_image_border,
+)
 from catpose.shapes import template
 from catpose.shapes.parts import template_part
 

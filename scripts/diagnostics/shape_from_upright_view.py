@@ -37,12 +37,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from coarse_fits import fit_template_offsets
 
 from catpose.data.crops import ObjectCropDataset
 from catpose.eval.shape_metrics import shape_chamfer
 from catpose.geometry import TriangleMesh
 from catpose.train.stages import _Templates
-from coarse_fits import fit_template_offsets
 
 torch.set_num_threads(2)
 p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from coarse_fits import fit_template_offsets
 
 from catpose.data.crops import ObjectCropDataset
 from catpose.eval.shape_metrics import shape_chamfer
@@ -48,7 +49,6 @@ from catpose.geometry import (
 )
 from catpose.pipeline import PoseEstimator
 from catpose.train.stages import _Templates
-from coarse_fits import fit_template_offsets
 
 p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 p.add_argument("--train", required=True)
