@@ -67,6 +67,7 @@ __all__ = [
     "MIN_OBSERVED_POINTS",
     "REFINE_POINTS",
     "STAND_REFINEMENTS",
+    "RC_STAND",
     "FrameEstimate",
     "PoseResult",
     "PoseEstimator",
@@ -110,7 +111,30 @@ baseline 55.0 and 66.0 IoU50); Ours+ICP 66.4 / 23.5 / 37.7 / 56.1 -> 72.1 / 38.7
 65.4 and 75.4 / 37.7 / 53.4 / 66.6 -> 77.9 / 48.8 / 55.8 / 69.0. Not for ``select`` and
 ``rc``: render-and-compare fits the mesh's stretch and parts itself, and from the stood
 start it lost (IoU50 / 5deg5cm / 10deg5cm 87.9 / 80.2 / 82.2 -> 86.6 / 80.2 / 82.8 and
-95.5 / 93.1 / 94.1 -> 93.3 / 87.1 / 89.0; laptops 80.0 -> 57.0 at 10deg5cm on the first)."""
+95.5 / 93.1 / 94.1 -> 93.3 / 87.1 / 89.0; laptops 80.0 -> 57.0 at 10deg5cm on the first),
+except for the categories of :data:`RC_STAND`, whose squat shapes the held-out split
+that measurement used does not have."""
+
+RC_STAND = ("bottle", "bowl", "can")
+"""The categories whose render-and-compare (``refine="rc"``) also starts from the box stood on
+the supporting plane (:data:`STAND_REFINEMENTS`), when the estimate is given it. A squat
+can or a shallow bowl is far lower than its template (a tuna tin is 0.36 of the template
+can's height against its width): render-and-compare's radial stretch (0.02 of its log per
+step, at most 40 steps, stopping when the objective stalls) does not get there from the
+network's box, while the stood box is already as tall as the observed top. Chosen on two
+development sets with the demo model (AVX-512 draw, 2026-12-25): the 139-instance set of
+the held-out split and 146 instances of 16 new scenes of the *training* split (``catpose
+synth --spec scenes/demo.yaml --num-scenes 16 --seed 6000000 --shape-split train``),
+without -> with the stood start (each category's own run; categories are independent):
+bottles' shape Chamfer distance (x1e-3) 1.20 -> 0.99 and 1.25 -> 0.81, IoU75 78.3 -> 94.7
+and 85.0 -> 96.3; bowls 0.53 -> 0.50 and 1.19 -> 0.94, IoU75 100 -> 100 and 73.8 -> 77.9;
+cans 1.37 -> 1.00 and 7.05 -> 5.03, IoU75 86.4 -> 96.7 and 53.1 -> 74.3 (10 deg / 5 cm 86.6
+-> 93.3); none of their pose metrics lower on either set; all categories' CD 1.52 -> 1.41
+and 3.37 -> 2.92 (templates 2.81 and 5.72). Not for mugs (CD 1.05 -> 0.89 and 2.04 -> 1.58,
+but 5 deg / 5 cm 44.7 -> 38.4 on the second), cameras (3.95 -> 3.54 and 6.21 -> 5.62, but 5
+deg / 5 cm 78.7 -> 71.2 on the first) or laptops (1.00 -> 1.45 and 2.48 -> 3.58, IoU75 84.4
+-> 48.3 and 73.3 -> 50.3). The held-out split has deep bowls and tall cans only, which is
+why :data:`STAND_REFINEMENTS`' choice, measured there, missed it."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
@@ -633,7 +657,9 @@ class PoseEstimator:
         axis = None if up is None else up.double()
         if axis is not None:
             similarity = upright(similarity, axis)
-        if plane is not None and self.refine in STAND_REFINEMENTS:
+        if plane is not None and (
+            self.refine in STAND_REFINEMENTS or (self.refine == "rc" and info.name in RC_STAND)
+        ):
             similarity, mesh = stand_on(similarity, mesh, plane, observed.double())
 
         def icp_from(

@@ -59,3 +59,51 @@ def test_ours_stands_the_upright_box_on_the_plane_and_select_does_not(stage_and_
         with_up = select.estimate_points(*args, seed=index, up=up)
         assert torch.equal(with_plane.similarity.matrix(), with_up.similarity.matrix())
         assert torch.equal(with_plane.mesh.vertices, with_up.mesh.vertices)
+
+
+def test_rc_starts_bowls_from_the_stood_box_and_mugs_from_the_upright_one(
+    stage_and_crops, monkeypatch
+):
+    """Render-and-compare of a bowl (in ``RC_STAND``) given the plane of the test above (the
+    points' top 1.3x as high as the upright box) starts from a mesh stretched along its +y
+    to 1.3x the upright mesh's height against its width; a mug's (not in ``RC_STAND``)
+    from the upright mesh's own proportions. The oracle: the meshes' extents, NumPy. The
+    fit itself is cut short (an exception raised where it would start)."""
+    import catpose.pipeline as pipeline
+
+    assert pipeline.RC_STAND == ("bottle", "bowl", "can")
+
+    class Started(Exception):
+        pass
+
+    starts = []
+
+    def record_start(pose, mesh, *args, **options):
+        starts.append(mesh.vertices.double().numpy())
+        raise Started
+
+    monkeypatch.setattr(pipeline, "render_and_compare", record_start)
+    stage, train = stage_and_crops
+    none = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "none")
+    rc = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "rc")
+    normal = np.array([0.0, -np.cos(0.6), -np.sin(0.6)])
+    seen = set()
+    for index in range(len(train)):
+        item = train[index]
+        if item["category"] in seen:
+            continue
+        seen.add(item["category"])
+        args = (item["points"].double(), item["intrinsics"], item["category"])
+        upright = none.estimate_points(*args, seed=index, up=torch.tensor(normal))
+        height = float(upright.size[1])
+        plane = _plane_under(item["points"].double().numpy(), normal, 1.3 * height, upright)
+        with pytest.raises(Started):
+            rc.estimate_points(*args, seed=index, plane=plane)
+        extents = starts[-1].max(0) - starts[-1].min(0)
+        before = upright.mesh.vertices.double().numpy()
+        before = before.max(0) - before.min(0)
+        ratio = (extents[1] / extents[0]) / (before[1] / before[0])
+        expected = 1.3 if item["category"] in pipeline.RC_STAND else 1.0
+        assert ratio == pytest.approx(expected, rel=1e-6), item["category"]
+        assert extents[2] / extents[0] == pytest.approx(before[2] / before[0], rel=1e-6)
+    assert seen == {"bowl", "mug"}
