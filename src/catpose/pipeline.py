@@ -117,24 +117,31 @@ that measurement used does not have."""
 
 RC_STAND = ("bottle", "bowl", "can")
 """The categories whose render-and-compare (``refine="rc"``) also starts from the box stood on
-the supporting plane (:data:`STAND_REFINEMENTS`), when the estimate is given it. A squat
-can or a shallow bowl is far lower than its template (a tuna tin is 0.36 of the template
-can's height against its width): render-and-compare's radial stretch (0.02 of its log per
-step, at most 40 steps, stopping when the objective stalls) does not get there from the
-network's box, while the stood box is already as tall as the observed top. Chosen on two
-development sets with the demo model (AVX-512 draw, 2026-12-25): the 139-instance set of
-the held-out split and 146 instances of 16 new scenes of the *training* split (``catpose
-synth --spec scenes/demo.yaml --num-scenes 16 --seed 6000000 --shape-split train``),
-without -> with the stood start (each category's own run; categories are independent):
-bottles' shape Chamfer distance (x1e-3) 1.20 -> 0.99 and 1.25 -> 0.81, IoU75 78.3 -> 94.7
-and 85.0 -> 96.3; bowls 0.53 -> 0.50 and 1.19 -> 0.94, IoU75 100 -> 100 and 73.8 -> 77.9;
-cans 1.37 -> 1.00 and 7.05 -> 5.03, IoU75 86.4 -> 96.7 and 53.1 -> 74.3 (10 deg / 5 cm 86.6
--> 93.3); none of their pose metrics lower on either set; all categories' CD 1.52 -> 1.41
-and 3.37 -> 2.92 (templates 2.81 and 5.72). Not for mugs (CD 1.05 -> 0.89 and 2.04 -> 1.58,
-but 5 deg / 5 cm 44.7 -> 38.4 on the second), cameras (3.95 -> 3.54 and 6.21 -> 5.62, but 5
-deg / 5 cm 78.7 -> 71.2 on the first) or laptops (1.00 -> 1.45 and 2.48 -> 3.58, IoU75 84.4
--> 48.3 and 73.3 -> 50.3). The held-out split has deep bowls and tall cans only, which is
-why :data:`STAND_REFINEMENTS`' choice, measured there, missed it."""
+the supporting plane (:data:`STAND_REFINEMENTS`), when the estimate is given it and the
+instance's mask does not reach the image border
+(:func:`catpose.refine.touches_image_border`: the object's top may lie beyond, and its
+observed top is not its height). A squat can or a shallow bowl is far lower than its
+template (a tuna tin is 0.36 of the template can's height against its width):
+render-and-compare's radial stretch (0.02 of its log per step, at most 40 steps, stopping
+when the objective stalls) does not get there from the network's box, while the stood box
+is already as tall as the observed top. Chosen on two development sets with the demo model
+(AVX-512 draw, 2026-12-25): the 139-instance set of the held-out split and 146 instances of
+16 new scenes of the *training* split (``catpose synth --spec scenes/demo.yaml --num-scenes
+16 --seed 6000000 --shape-split train``), without -> with the stood start (each category's
+own run, border or not; categories are independent): bottles' shape Chamfer distance
+(x1e-3) 1.20 -> 0.99 and 1.25 -> 0.81, IoU75 78.3 -> 94.7 and 85.0 -> 96.3; bowls 0.53 ->
+0.50 and 1.19 -> 0.94, IoU75 100 -> 100 and 73.8 -> 77.9; cans 1.37 -> 1.00 and 7.05 ->
+5.03, IoU75 86.4 -> 96.7 and 53.1 -> 74.3 (10 deg / 5 cm 86.6 -> 93.3); none of their pose
+metrics lower on either set. Not for mugs (CD 1.05 -> 0.89 and 2.04 -> 1.58, but 5 deg / 5
+cm 44.7 -> 38.4 on the second), cameras (3.95 -> 3.54 and 6.21 -> 5.62, but 5 deg / 5 cm
+78.7 -> 71.2 on the first) or laptops (1.00 -> 1.45 and 2.48 -> 3.58, IoU75 84.4 -> 48.3
+and 73.3 -> 50.3). Cut by the border, two bottles of the demo's test scenes posed at 0.25
+and 0.34 of their true scale were stood into needles (CD 3.9 -> 7.5 and 1.6 -> 14.2);
+without the stood start at the border the development sets read the same or better (all
+categories' CD 1.41 and 2.92 -> 1.41 and 2.89; IoU75 84.3 -> 84.4 and 63.7 -> 63.5, 5 deg /
+2 cm 82.6 -> 82.7 and 66.9 -> 67.6), against 1.52 and 3.37 (templates 2.81 and 5.72) before
+either. The held-out split has deep bowls and tall cans only, which is why
+:data:`STAND_REFINEMENTS`' choice, measured there, missed it."""
 
 MIN_OBSERVED_POINTS = 8
 """Fewest observed points (pixels with depth in the mask) an instance needs."""
@@ -657,9 +664,15 @@ class PoseEstimator:
         axis = None if up is None else up.double()
         if axis is not None:
             similarity = upright(similarity, axis)
-        if plane is not None and (
-            self.refine in STAND_REFINEMENTS or (self.refine == "rc" and info.name in RC_STAND)
-        ):
+        cut = False  # the instance's mask reaches the image border (render-and-compare's)
+        if self.refine == "rc":
+            if pixels is None:
+                pixels = points_observation(observed, intrinsics)
+            cut = touches_image_border(pixels, intrinsics)
+        stood = self.refine in STAND_REFINEMENTS or (
+            self.refine == "rc" and info.name in RC_STAND and not cut
+        )
+        if plane is not None and stood:
             similarity, mesh = stand_on(similarity, mesh, plane, observed.double())
 
         def icp_from(
@@ -719,10 +732,7 @@ class PoseEstimator:
                 )
             similarity, visible, score = chosen.similarity, chosen.visible, chosen.score
             if self.refine == "rc":  # the kept hypothesis polished by the renderer
-                if pixels is None:
-                    pixels = points_observation(observed, intrinsics)
                 # cut by the image's border: what lies beyond keeps the template's shape
-                cut = touches_image_border(pixels, intrinsics)
                 shape_prior = SHAPE_PRIOR.get(info.name, 0.0) if cut else 0.0
                 starts = [Hypothesis(similarity, visible, score, chosen.turn)]
                 if info.name not in HANDLE_CATEGORIES:  # a handle's turn overrides the score

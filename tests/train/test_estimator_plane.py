@@ -61,14 +61,17 @@ def test_ours_stands_the_upright_box_on_the_plane_and_select_does_not(stage_and_
         assert torch.equal(with_plane.mesh.vertices, with_up.mesh.vertices)
 
 
+@pytest.mark.parametrize("cut", [False, True])
 def test_rc_starts_bowls_from_the_stood_box_and_mugs_from_the_upright_one(
-    stage_and_crops, monkeypatch
+    stage_and_crops, monkeypatch, cut
 ):
     """Render-and-compare of a bowl (in ``RC_STAND``) given the plane of the test above (the
     points' top 1.3x as high as the upright box) starts from a mesh stretched along its +y
     to 1.3x the upright mesh's height against its width; a mug's (not in ``RC_STAND``)
-    from the upright mesh's own proportions. The oracle: the meshes' extents, NumPy. The
-    fit itself is cut short (an exception raised where it would start)."""
+    from the upright mesh's own proportions, and so does a bowl whose mask reaches the
+    image border (``touches_image_border`` made to say so: its top may lie beyond). The
+    oracle: the meshes' extents, NumPy. The fit itself is cut short (an exception raised
+    where it would start)."""
     import catpose.pipeline as pipeline
 
     assert pipeline.RC_STAND == ("bottle", "bowl", "can")
@@ -83,6 +86,7 @@ def test_rc_starts_bowls_from_the_stood_box_and_mugs_from_the_upright_one(
         raise Started
 
     monkeypatch.setattr(pipeline, "render_and_compare", record_start)
+    monkeypatch.setattr(pipeline, "touches_image_border", lambda *args: cut)
     stage, train = stage_and_crops
     none = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "none")
     rc = PoseEstimator(stage.deform_net, stage.net.eval(), stage.config, "rc")
@@ -103,7 +107,7 @@ def test_rc_starts_bowls_from_the_stood_box_and_mugs_from_the_upright_one(
         before = upright.mesh.vertices.double().numpy()
         before = before.max(0) - before.min(0)
         ratio = (extents[1] / extents[0]) / (before[1] / before[0])
-        expected = 1.3 if item["category"] in pipeline.RC_STAND else 1.0
-        assert ratio == pytest.approx(expected, rel=1e-6), item["category"]
+        stood = item["category"] in pipeline.RC_STAND and not cut
+        assert ratio == pytest.approx(1.3 if stood else 1.0, rel=1e-6), item["category"]
         assert extents[2] / extents[0] == pytest.approx(before[2] / before[0], rel=1e-6)
     assert seen == {"bowl", "mug"}

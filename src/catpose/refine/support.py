@@ -13,8 +13,9 @@ alike slabs: the network often swaps them).
 
 The objects also stand *on* the table, and their tops are in view from above: the
 observed top's height above the plane is an object's height, so :func:`stand_on` stretches
-an upright box to it and sets its bottom on the plane (Ours and Ours+ICP; measured in
-:data:`catpose.pipeline.STAND_REFINEMENTS`).
+an upright box to it and sets its bottom on the plane (Ours, Ours+ICP and Ours+rc's
+bottles, bowls and cans; measured in :data:`catpose.pipeline.STAND_REFINEMENTS` and
+:data:`catpose.pipeline.RC_STAND`).
 """
 
 from __future__ import annotations
