@@ -261,13 +261,25 @@ def test_a_mask_bled_onto_a_wall_behind_does_not_raise_the_top(standing_box):
 
 
 def test_a_stand_beyond_its_bounds_or_below_the_table_leaves_the_start(standing_box):
-    """A box a quarter of the observed height (a stretch of 4) or a table above every
-    observed point: the plane or the mask is not to be trusted, the start is returned."""
+    """A box a quarter of the observed height (a stretch of 4) or four times it (a stretch
+    of 0.25, below ``STAND_STRETCH``'s 0.3), or a table above every observed point: the
+    plane or the mask is not to be trusted, the start is returned. A box 2.5 times the
+    observed height (a stretch of 0.4, a tuna tin under a template can's box) is stood:
+    its top at the observed top's height (the hand-made box's 0.16 m)."""
+    from catpose.refine import STAND_STRETCH
+
+    assert STAND_STRETCH == (0.3, 2.0)
     extents, truth, plane, observed = standing_box
     mesh = _box(extents)
-    small = Similarity(0.25 * truth.scale, truth.rotation.float(), truth.translation.float())
-    pose, same = stand_on(small, mesh, plane, observed)
-    assert pose is small and same is mesh
+    for factor in (0.25, 4.0):
+        scaled = Similarity(factor * truth.scale, truth.rotation.float(), truth.translation.float())
+        pose, same = stand_on(scaled, mesh, plane, observed)
+        assert pose is scaled and same is mesh
+    tall = Similarity(2.5 * truth.scale, truth.rotation.float(), truth.translation.float())
+    pose, stood = stand_on(tall, mesh, plane, observed)
+    heights = plane.distances(pose.apply(stood.vertices.double()))
+    assert float(heights.max()) == pytest.approx(0.16, abs=1e-9)
+    assert float(heights.min()) == pytest.approx(0.0, abs=1e-9)
     lifted = Plane(plane.normal, plane.offset - 0.5)  # 50 cm above the table
     pose, same = stand_on(truth, mesh, lifted, observed)
     assert pose is truth and same is mesh

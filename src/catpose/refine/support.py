@@ -123,9 +123,20 @@ mask that bleeds onto a wall behind the object, are not the object). On the two
 development sets (93 / 139 instances) 1.25, 1.5 and 2.0 gave the metrics of no limit to
 the first decimal (the synthetic masks do not bleed)."""
 
-STAND_STRETCH = (0.5, 2.0)
+STAND_STRETCH = (0.3, 2.0)
 """Least and most stretch :func:`stand_on` applies to the box's height: beyond them the
-plane or the mask is taken to be wrong and the height left as it is."""
+plane or the mask is taken to be wrong and the height left as it is. The least was 0.5
+until 2026-12-25 (session 38): a tuna tin or a shallow bowl seen from above needs its
+network box (the template's proportions) lowered to about 0.36 of its height, which 0.5
+refused. Measured with the demo model on 146 instances of new scenes of the *training*
+split (``catpose synth --spec scenes/demo.yaml --num-scenes 16 --seed 6000000
+--shape-split train``) and the 139-instance development set of the held-out split, 0.5
+-> 0.3: cans' shape Chamfer distance (x1e-3) with render-and-compare 4.86 -> 1.30 (Ours
+5.92 -> 2.53), bowls' 1.02 -> 0.97; all categories' Ours+rc CD 2.89 -> 2.29 (0.51 -> 0.40
+of the template's 5.72), IoU50 / IoU75 / 5 deg / 2 cm / 10 deg / 5 cm 82.8 / 63.5 / 67.6
+/ 77.4 -> 85.6 / 65.9 / 70.5 / 78.5, Ours+ICP's IoU50 60.8 -> 64.3; on the held-out set
+(no squat shapes) Ours's CD 2.07 -> 2.05 and IoU50 75.3 -> 76.0, Ours+rc's the same;
+nothing lower on either."""
 
 
 def stand_on(
