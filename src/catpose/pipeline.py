@@ -601,9 +601,10 @@ class PoseEstimator:
                 pixel_observation`) for render-and-compare; rebuilt from ``observed``
                 when None.
             plane: The plane the object stands on (:meth:`supporting_plane`), instead of
-                ``up``: ``up`` is its normal, and for :data:`STAND_REFINEMENTS` the upright
-                box is stood on it (:func:`catpose.refine.stand_on`: as tall as the
-                observed top's height above it, its bottom on it).
+                ``up``: ``up`` is its normal, and for :data:`STAND_REFINEMENTS` (and
+                ``"rc"`` of the categories of :data:`RC_STAND` whose mask does not reach the
+                image border) the upright box is stood on it (:func:`catpose.refine.
+                stand_on`: as tall as the observed top's height above it, its bottom on it).
 
         Raises:
             InputError: ``up`` not a ``(3,)`` tensor, ``plane`` not a

@@ -96,8 +96,9 @@ def add_parser(verbs: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-support", action="store_true",
         help="do not find the plane the objects stand on (by default the network's pose is "
-        "turned upright on the table found outside the masks, with --refine none or icp its box "
-        "is stood on the table as tall as the observed top, and every refinement turns it only "
+        "turned upright on the table found outside the masks, with --refine none or icp (and rc "
+        "for bottles, bowls and cans not cut by the image border) its box is stood on the "
+        "table as tall as the observed top, and every refinement turns it only "
         "about the table's normal; with no plane in view they run free)",
     )  # fmt: skip
     parser.add_argument(
